@@ -1,0 +1,1 @@
+//! radarloc-datasets (see the crate description in Cargo.toml).

@@ -1,0 +1,1 @@
+//! radarloc-polar (see the crate description in Cargo.toml).

@@ -1,0 +1,1 @@
+//! radarloc-retrieval (see the crate description in Cargo.toml).

@@ -1,0 +1,1 @@
+//! radarloc-sim (see the crate description in Cargo.toml).

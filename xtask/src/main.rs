@@ -1,0 +1,46 @@
+//! `cargo xtask <command>`: the radarloc-rs command line (see `.cargo/config.toml`).
+//!
+//! Thin by design (the cargo-xtask pattern): every command parses its flags, then
+//! calls one function of `radarloc-experiments`.
+
+mod commands;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "cargo xtask", about = "radarloc-rs: radar place recognition without PyTorch")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print, per sequence and sensor, the reading counts and every kept reading of a dataset.
+    ListReadings(commands::list_readings::Args),
+    /// Downsample raw radar scans to polar_384_128/ and polar_120_40/ and build tuples and evaluation sets.
+    Prepare(commands::prepare::Args),
+    /// Render one polar radar scan (any supported layout) as a Cartesian PNG.
+    ShowScan(commands::show_scan::Args),
+    /// Generate a synthetic world and write its sensor data in the real MulRan / RobotCar formats.
+    Synth(commands::synth::Args),
+    /// Evaluate the hand-crafted baselines (Ring key, ScanContext) on every evaluation set found.
+    Baselines(commands::baselines::Args),
+    /// Compute RadarLoc descriptors for a folder of downsampled scans or a tensor (eval mode).
+    EmbedRadar(commands::embed_radar::Args),
+    /// Train RadarLoc and evaluate it beside the baselines (the paper's main experiment).
+    TrainRadar(commands::train_radar::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
+    match Cli::parse().command {
+        Command::ListReadings(args) => commands::list_readings::run(args),
+        Command::Prepare(args) => commands::prepare::run(args),
+        Command::ShowScan(args) => commands::show_scan::run(args),
+        Command::Synth(args) => commands::synth::run(args),
+        Command::Baselines(args) => commands::baselines::run(args),
+        Command::EmbedRadar(args) => commands::embed_radar::run(args),
+        Command::TrainRadar(args) => commands::train_radar::run(args),
+    }
+}
