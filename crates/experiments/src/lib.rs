@@ -1,2 +1,9 @@
 //! Typed experiment configs and one function per experiment. The only crate that knows
 //! configs and run folders; `xtask` calls into it, nothing else depends on it.
+
+pub mod baselines;
+pub mod embed;
+pub mod list_readings;
+pub mod prepare;
+pub mod show_scan;
+pub mod synth;

@@ -1,0 +1,1 @@
+//! `embed` experiment (not built yet).

@@ -1,0 +1,1 @@
+//! `list_readings` experiment (not built yet).

@@ -1,0 +1,1 @@
+//! `prepare` experiment (not built yet).

@@ -1,0 +1,1 @@
+//! `show_scan` experiment (not built yet).

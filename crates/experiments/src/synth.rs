@@ -1,0 +1,1 @@
+//! `synth` experiment (not built yet).
