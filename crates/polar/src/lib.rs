@@ -1,1 +1,110 @@
-//! radarloc-polar (see the crate description in Cargo.toml).
+//! Polar radar scan preprocessing for RadarLoc: decoding, OpenCV-exact area downsampling,
+//! normalisation, augmentation and Cartesian rendering. No candle, no dataset logic.
+//!
+//! # Layouts
+//!
+//! Every scan is decoded into one type, [`PolarScan`], whose [`PolarImage`] is stored
+//! **range × azimuth**: rows are range bins (row 0 nearest the sensor), columns are
+//! azimuths (400, evenly spaced over 360°). On disk there are three layouts
+//! ([`ScanLayout`]):
+//!
+//! | layout | PNG width × height | metadata |
+//! |---|---|---|
+//! | MulRan `polar/<t_ns>.png` | 400 × 3360 (already range × azimuth) | none |
+//! | MulRan `polar_oxford_form/<t_ns>.png` | (11 + 3360) × 400, one row per azimuth | int64 LE timestamp **ns**, uint16 LE encoder, valid byte |
+//! | RobotCar `radar/<t_us>.png` | (11 + 3768) × 400, one row per azimuth | int64 LE timestamp **µs**, uint16 LE encoder, valid byte |
+//!
+//! The Oxford forms are transposed (metadata columns dropped) into the range × azimuth
+//! layout and keep their metadata in [`AzimuthMeta`] with its [`TimeUnit`]. A scan with 399
+//! azimuths is padded by repeating the last one (with a warning) or rejected
+//! ([`MissingAzimuthPolicy`]); other sizes, bit depths or colour types are a
+//! [`PolarError`] naming the file and what was found.
+//!
+//! Downsampled images keep the same orientation: height = range (128 or 40 rows, row 0
+//! nearest), width = azimuth (384 or 120 columns), stored as 8-bit grayscale PNGs
+//! (`polar_384_128/`, `polar_120_40/`).
+//!
+//! # API
+//!
+//! * Decoding: [`decode_scan_file`] (layout given or detected from the size),
+//!   [`decode_mulran_polar`], [`decode_mulran_oxford_form`], [`decode_robotcar`],
+//!   [`decode_scan_bytes`]; options in [`DecodeConfig`].
+//! * Downsampling: [`AreaResizer`] (build once per size pair, reuse) and [`resize_area`],
+//!   reproducing `cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)` for u8 images;
+//!   [`downsample_scan`] makes both RadarLoc sizes ([`NETWORK_SIZE`],
+//!   [`SCAN_CONTEXT_SIZE`]).
+//! * Normalisation: [`normalize`] with [`NormalizeConfig`] (mean 0.031, std 0.048).
+//! * Augmentation (explicit RNG): [`augment_image`], [`random_roll`], [`random_erase`],
+//!   [`speckle_noise`], [`random_flip_batch`], [`roll_azimuth`] with
+//!   [`RadarAugmentConfig`]; [`train_transform`] chains u8 → augmented, normalised f32.
+//! * Cartesian view: [`render_cartesian`] with [`CartesianConfig`] (angle 0 up or along +x;
+//!   MulRan azimuth counter-clockwise, RobotCar clockwise).
+//! * PNG I/O: [`read_gray8_png`], [`write_gray_png_atomic`] (temp file + rename),
+//!   [`read_downsampled`] (size-checked).
+
+mod augment;
+mod cartesian;
+mod decode;
+mod error;
+mod image;
+mod normalize;
+mod png_io;
+mod resize;
+mod scan;
+
+pub use augment::{
+    augment_image, flip_azimuth_in_place, flip_batch_azimuth, random_erase, random_flip_batch,
+    random_roll, roll_azimuth, roll_azimuth_in_place, speckle_noise, train_transform,
+    AugmentRecord, RadarAugmentConfig,
+};
+pub use cartesian::{render_cartesian, AzimuthZero, CartesianConfig};
+pub use decode::{
+    decode_mulran_oxford_form, decode_mulran_polar, decode_robotcar, decode_scan_bytes,
+    decode_scan_file, scan_from_gray8, DecodeConfig, MissingAzimuthPolicy,
+};
+pub use error::{PolarError, Result};
+pub use image::PolarImage;
+pub use normalize::{normalize, normalize_unit_in_place, to_unit, NormalizeConfig};
+pub use png_io::{
+    decode_gray8_png, encode_gray8_png, read_downsampled, read_gray8_png, write_gray_png_atomic,
+    write_polar_png_atomic, Gray8,
+};
+pub use resize::{resize_area, AreaResizer};
+pub use scan::{
+    encoder_to_rad, AzimuthDirection, AzimuthMeta, PolarGeometry, PolarScan, ScanLayout, TimeUnit,
+    AZIMUTHS, ENCODER_COUNTS_PER_REVOLUTION, METADATA_COLUMNS, MULRAN_RANGE_BINS,
+    ROBOTCAR_RANGE_BINS,
+};
+
+/// A downsampled image size: `width` azimuths × `height` range bins.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct DownsampledSize {
+    /// Azimuth columns.
+    pub width: usize,
+    /// Range rows.
+    pub height: usize,
+}
+
+impl DownsampledSize {
+    /// Folder name used next to the raw scans, e.g. `polar_384_128`.
+    pub fn folder_name(self) -> String {
+        format!("polar_{}_{}", self.width, self.height)
+    }
+}
+
+/// Input size of the RadarLoc network: 384 azimuths × 128 range bins.
+pub const NETWORK_SIZE: DownsampledSize = DownsampledSize {
+    width: 384,
+    height: 128,
+};
+
+/// Input size of ScanContext / Ring key: 120 azimuths × 40 range bins.
+pub const SCAN_CONTEXT_SIZE: DownsampledSize = DownsampledSize {
+    width: 120,
+    height: 40,
+};
+
+/// Downsamples a scan (or any range × azimuth image) to `size` with [`AreaResizer`].
+pub fn downsample_scan(image: &PolarImage<u8>, size: DownsampledSize) -> Result<PolarImage<u8>> {
+    resize_area(image, size.width, size.height)
+}

@@ -1,0 +1,262 @@
+//! Decoding of the three on-disk scan layouts into a [`PolarScan`].
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{PolarError, Result};
+use crate::image::PolarImage;
+use crate::png_io::{decode_gray8_png, read_gray8_png, Gray8};
+use crate::scan::{AzimuthMeta, PolarScan, ScanLayout, AZIMUTHS, METADATA_COLUMNS};
+
+/// What to do with an Oxford-form scan that has 399 azimuths instead of 400 (a dropped
+/// packet, seen in RobotCar).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MissingAzimuthPolicy {
+    /// Repeat the last azimuth (data, timestamp and encoder; its valid flag is set to 0)
+    /// and log a warning.
+    #[default]
+    Pad,
+    /// Fail with [`PolarError::MissingAzimuths`].
+    Reject,
+}
+
+/// Decoding options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DecodeConfig {
+    /// Handling of 399-azimuth scans.
+    pub missing_azimuth_policy: MissingAzimuthPolicy,
+    /// MulRan range bin size in metres (200 m / 3360 bins).
+    pub mulran_range_resolution_m: f64,
+    /// RobotCar range bin size in metres: 0.0432 in the official SDK (the dataset
+    /// documentation says 0.0438).
+    pub robotcar_range_resolution_m: f64,
+}
+
+impl Default for DecodeConfig {
+    fn default() -> Self {
+        Self {
+            missing_azimuth_policy: MissingAzimuthPolicy::Pad,
+            mulran_range_resolution_m: 200.0 / 3360.0,
+            robotcar_range_resolution_m: 0.0432,
+        }
+    }
+}
+
+impl DecodeConfig {
+    /// Checks that the values are usable.
+    pub fn validate(&self) -> Result<()> {
+        for (field, value) in [
+            ("mulran_range_resolution_m", self.mulran_range_resolution_m),
+            (
+                "robotcar_range_resolution_m",
+                self.robotcar_range_resolution_m,
+            ),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(PolarError::InvalidConfig {
+                    field,
+                    value: value.to_string(),
+                    reason: "must be a finite positive number of metres",
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Range bin size of `layout`.
+    pub fn range_resolution_m(&self, layout: ScanLayout) -> f64 {
+        match layout {
+            ScanLayout::MulranPolar | ScanLayout::MulranOxfordForm => {
+                self.mulran_range_resolution_m
+            }
+            ScanLayout::RobotCar => self.robotcar_range_resolution_m,
+        }
+    }
+}
+
+/// Reads and decodes a scan file. With `layout = None` the layout is recognised from the
+/// image size ([`ScanLayout::detect`]).
+pub fn decode_scan_file(
+    path: &Path,
+    layout: Option<ScanLayout>,
+    config: &DecodeConfig,
+) -> Result<PolarScan> {
+    let gray = read_gray8_png(path)?;
+    scan_from_gray8(gray, path, layout, config)
+}
+
+/// Decodes a scan PNG held in memory; `path` is only used in messages.
+pub fn decode_scan_bytes(
+    bytes: &[u8],
+    path: &Path,
+    layout: Option<ScanLayout>,
+    config: &DecodeConfig,
+) -> Result<PolarScan> {
+    let gray = decode_gray8_png(bytes, path)?;
+    scan_from_gray8(gray, path, layout, config)
+}
+
+/// Decodes a raw MulRan polar scan (`polar/<t_ns>.png`, 3360 × 400, no metadata).
+pub fn decode_mulran_polar(path: &Path, config: &DecodeConfig) -> Result<PolarScan> {
+    decode_scan_file(path, Some(ScanLayout::MulranPolar), config)
+}
+
+/// Decodes a MulRan `polar_oxford_form/<t_ns>.png` scan (ns timestamps).
+pub fn decode_mulran_oxford_form(path: &Path, config: &DecodeConfig) -> Result<PolarScan> {
+    decode_scan_file(path, Some(ScanLayout::MulranOxfordForm), config)
+}
+
+/// Decodes an Oxford Radar RobotCar `radar/<t_us>.png` scan (µs timestamps).
+pub fn decode_robotcar(path: &Path, config: &DecodeConfig) -> Result<PolarScan> {
+    decode_scan_file(path, Some(ScanLayout::RobotCar), config)
+}
+
+fn expected_sizes_text(layout: Option<ScanLayout>) -> String {
+    let describe = |l: ScanLayout| {
+        let (w, h) = l.file_size();
+        if l.has_metadata() {
+            format!("{w}×{h} or {w}×{} ({l:?})", h - 1)
+        } else {
+            format!("{w}×{h} ({l:?})")
+        }
+    };
+    match layout {
+        Some(l) => describe(l),
+        None => [
+            ScanLayout::MulranPolar,
+            ScanLayout::MulranOxfordForm,
+            ScanLayout::RobotCar,
+        ]
+        .into_iter()
+        .map(describe)
+        .collect::<Vec<_>>()
+        .join(", "),
+    }
+}
+
+/// Turns a decoded grayscale image into a [`PolarScan`] of `layout` (or of the layout its
+/// size says when `layout` is `None`).
+pub fn scan_from_gray8(
+    gray: Gray8,
+    path: &Path,
+    layout: Option<ScanLayout>,
+    config: &DecodeConfig,
+) -> Result<PolarScan> {
+    config.validate()?;
+    let size_error = || PolarError::UnexpectedSize {
+        path: path.to_path_buf(),
+        width: gray.width,
+        height: gray.height,
+        expected: expected_sizes_text(layout),
+    };
+    let detected = ScanLayout::detect(gray.width, gray.height).ok_or_else(size_error)?;
+    let layout = match layout {
+        Some(l) if l != detected => return Err(size_error()),
+        _ => detected,
+    };
+    let range_resolution_m = config.range_resolution_m(layout);
+    if !layout.has_metadata() {
+        let image = PolarImage::from_vec(gray.height, gray.width, gray.pixels)?;
+        return Ok(PolarScan {
+            image,
+            layout,
+            meta: None,
+            range_resolution_m,
+            padded_azimuths: 0,
+        });
+    }
+    oxford_form_to_scan(gray, path, layout, config, range_resolution_m)
+}
+
+fn oxford_form_to_scan(
+    gray: Gray8,
+    path: &Path,
+    layout: ScanLayout,
+    config: &DecodeConfig,
+    range_resolution_m: f64,
+) -> Result<PolarScan> {
+    let found = gray.height;
+    let padded_azimuths = AZIMUTHS.saturating_sub(found);
+    if padded_azimuths > 0 {
+        match config.missing_azimuth_policy {
+            MissingAzimuthPolicy::Reject => {
+                return Err(PolarError::MissingAzimuths {
+                    path: path.to_path_buf(),
+                    found,
+                    expected: AZIMUTHS,
+                })
+            }
+            MissingAzimuthPolicy::Pad => log::warn!(
+                "{}: scan has {found} azimuths, padding to {AZIMUTHS} by repeating the last one",
+                path.display()
+            ),
+        }
+    }
+    let stride = gray.width;
+    let range_bins = stride - METADATA_COLUMNS;
+    let rows: Vec<&[u8]> = gray.pixels.chunks_exact(stride).collect();
+    let last = *rows.last().ok_or_else(|| PolarError::UnexpectedSize {
+        path: path.to_path_buf(),
+        width: gray.width,
+        height: gray.height,
+        expected: expected_sizes_text(Some(layout)),
+    })?;
+    // Azimuth rows, the missing ones repeated from the last row.
+    let azimuth_rows: Vec<&[u8]> = rows
+        .iter()
+        .copied()
+        .chain(std::iter::repeat_n(last, padded_azimuths))
+        .collect();
+
+    let mut timestamps = Vec::with_capacity(AZIMUTHS);
+    let mut encoders = Vec::with_capacity(AZIMUTHS);
+    let mut valid = Vec::with_capacity(AZIMUTHS);
+    for (a, row) in azimuth_rows.iter().enumerate() {
+        let mut ts = [0u8; 8];
+        ts.copy_from_slice(&row[0..8]);
+        timestamps.push(i64::from_le_bytes(ts));
+        encoders.push(u16::from_le_bytes([row[8], row[9]]));
+        valid.push(if a < found { row[10] } else { 0 });
+    }
+
+    let image = transpose_bins(&azimuth_rows, range_bins);
+    Ok(PolarScan {
+        image: PolarImage::from_vec(range_bins, AZIMUTHS, image)?,
+        layout,
+        meta: Some(AzimuthMeta {
+            timestamps,
+            time_unit: layout
+                .time_unit()
+                .unwrap_or(crate::scan::TimeUnit::Nanoseconds),
+            encoders,
+            valid,
+        }),
+        range_resolution_m,
+        padded_azimuths,
+    })
+}
+
+/// `out[r * A + a] = rows[a][11 + r]`: azimuth-major rows to the range × azimuth layout,
+/// in blocks of azimuths so that reads stay in a few cache lines per row.
+fn transpose_bins(rows: &[&[u8]], range_bins: usize) -> Vec<u8> {
+    const BLOCK: usize = 16;
+    let azimuths = rows.len();
+    let mut out = vec![0u8; range_bins * azimuths];
+    for (block_index, block) in rows.chunks(BLOCK).enumerate() {
+        let a0 = block_index * BLOCK;
+        let bins: Vec<&[u8]> = block
+            .iter()
+            .map(|row| &row[METADATA_COLUMNS..METADATA_COLUMNS + range_bins])
+            .collect();
+        for (r, out_row) in out.chunks_exact_mut(azimuths).enumerate() {
+            let dst = &mut out_row[a0..a0 + bins.len()];
+            for (d, src) in dst.iter_mut().zip(&bins) {
+                *d = src[r];
+            }
+        }
+    }
+    out
+}
