@@ -95,7 +95,7 @@ fn write_gray8_png_to<W: Write>(
     pixels: &[u8],
     path: &Path,
 ) -> Result<()> {
-    let expected = width.checked_mul(height).unwrap_or(usize::MAX);
+    let expected = width.saturating_mul(height);
     if pixels.len() != expected || width == 0 || height == 0 {
         return Err(PolarError::ShapeMismatch {
             what: format!("{} ({width}×{height} grayscale PNG)", path.display()),

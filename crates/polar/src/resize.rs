@@ -109,12 +109,9 @@ impl AxisTable {
             filled[t.dst] += 1;
         }
         // Padding taps repeat a valid source index with weight 0.
-        for d in 0..dst_size {
-            let base = d * width;
-            let fill = if filled[d] > 0 { src_index[base] } else { 0 };
-            for k in filled[d]..width {
-                src_index[base + k] = fill;
-            }
+        for (cell, &n) in src_index.chunks_exact_mut(width).zip(&filled) {
+            let fill = if n > 0 { cell[0] } else { 0 };
+            cell[n..].fill(fill);
         }
         Self {
             taps: width,
