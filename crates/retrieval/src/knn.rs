@@ -1,0 +1,676 @@
+//! Exact k-nearest-neighbour search over f32 descriptors by Euclidean distance.
+//!
+//! [`DescriptorIndex::search`] computes approximate squared distances for a block of queries
+//! against a block of map rows as `‖q‖² + ‖m‖² − 2 q·m` with one GEMM (the `gemm` crate),
+//! keeps a few more than `k` candidates per query with a bounded heap, then re-ranks the
+//! candidates by the exact squared distance `Σ (q_i − m_i)²` accumulated in f64 — the very
+//! function [`brute_force_knn`] uses. A rigorous bound on the f32 rounding error of the
+//! GEMM form decides whether the candidate list provably holds the true top `k`; when it
+//! might not (many near-ties), that one query falls back to an exact scan. The result is
+//! therefore *identical* to [`brute_force_knn`], indices and distances, not just close.
+//!
+//! **Ties:** neighbours are ordered by (exact f64 squared distance, map index): among map
+//! rows at exactly the same distance the lower index comes first, and the cut at `k` keeps
+//! the lower indices.
+//!
+//! Query blocks run in parallel on the rayon pool; each GEMM is single-threaded.
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, RetrievalError};
+
+/// A validated, row-major set of finite f32 descriptors of one dimension.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Descriptors {
+    data: Vec<f32>,
+    dim: usize,
+}
+
+impl Descriptors {
+    /// Wraps a flat row-major buffer of `rows × dim` values. `set` names the set in errors.
+    ///
+    /// Errors: dimension 0, a length that is not a multiple of `dim`, no rows, a NaN or
+    /// infinite value, or a row whose squared norm does not fit in f32.
+    pub fn new(set: &'static str, data: Vec<f32>, dim: usize) -> Result<Self> {
+        if dim == 0 {
+            return Err(RetrievalError::ZeroDimension { set });
+        }
+        if data.len() % dim != 0 {
+            return Err(RetrievalError::RaggedDescriptors {
+                set,
+                len: data.len(),
+                dim,
+            });
+        }
+        if data.is_empty() {
+            return Err(RetrievalError::EmptySet { set });
+        }
+        for (row, values) in data.chunks_exact(dim).enumerate() {
+            let mut squared_norm = 0f64;
+            for (col, &v) in values.iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(RetrievalError::NonFinite {
+                        set,
+                        row,
+                        col,
+                        value: f64::from(v),
+                    });
+                }
+                squared_norm += f64::from(v) * f64::from(v);
+            }
+            // Leave headroom: ‖q‖² + ‖m‖² must stay finite in f32 too.
+            if squared_norm > f64::from(f32::MAX) / 8.0 {
+                return Err(RetrievalError::NormOverflow {
+                    set,
+                    row,
+                    squared_norm,
+                });
+            }
+        }
+        Ok(Self { data, dim })
+    }
+
+    /// Builds from one `Vec` per descriptor (all of the same length).
+    pub fn from_rows(set: &'static str, rows: &[Vec<f32>]) -> Result<Self> {
+        let Some(first) = rows.first() else {
+            return Err(RetrievalError::EmptySet { set });
+        };
+        let dim = first.len();
+        let mut data = Vec::with_capacity(rows.len() * dim);
+        for (row, values) in rows.iter().enumerate() {
+            if values.len() != dim {
+                return Err(RetrievalError::RowLength {
+                    set,
+                    row,
+                    len: values.len(),
+                    expected: dim,
+                });
+            }
+            data.extend_from_slice(values);
+        }
+        Self::new(set, data, dim)
+    }
+
+    /// Number of descriptors.
+    pub fn len(&self) -> usize {
+        self.data.len() / self.dim
+    }
+
+    /// Always false: an empty set is rejected by the constructors.
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    /// Descriptor dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Descriptor `i` (panics if `i >= len()`, like slice indexing).
+    pub fn row(&self, i: usize) -> &[f32] {
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+
+    /// The flat row-major buffer.
+    pub fn as_slice(&self) -> &[f32] {
+        &self.data
+    }
+}
+
+/// Block sizes of the GEMM-based search. They change speed only, never results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KnnConfig {
+    /// Queries per GEMM block (the unit of parallel work).
+    pub query_block: usize,
+    /// Map rows per GEMM block.
+    pub map_block: usize,
+    /// Extra candidates kept per query beyond `k` before the exact re-ranking.
+    pub extra_candidates: usize,
+}
+
+impl Default for KnnConfig {
+    fn default() -> Self {
+        Self {
+            query_block: 128,
+            map_block: 2048,
+            extra_candidates: 32,
+        }
+    }
+}
+
+impl KnnConfig {
+    fn validate(&self) -> Result<()> {
+        for (field, value) in [
+            ("query_block", self.query_block),
+            ("map_block", self.map_block),
+        ] {
+            if value == 0 {
+                return Err(RetrievalError::InvalidConfig {
+                    field,
+                    reason: "must be at least 1".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The `k` nearest map rows of every query, nearest first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Neighbours {
+    k: usize,
+    indices: Vec<usize>,
+    distances: Vec<f32>,
+}
+
+impl Neighbours {
+    /// Neighbours per query: `min(k asked, map size)`.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// Number of queries.
+    pub fn num_queries(&self) -> usize {
+        self.indices.len().checked_div(self.k).unwrap_or(0)
+    }
+
+    /// Map indices of query `q`'s neighbours, nearest first.
+    pub fn indices(&self, q: usize) -> &[usize] {
+        &self.indices[q * self.k..(q + 1) * self.k]
+    }
+
+    /// Euclidean distances (not squared) matching [`Neighbours::indices`].
+    pub fn distances(&self, q: usize) -> &[f32] {
+        &self.distances[q * self.k..(q + 1) * self.k]
+    }
+
+    /// One ranking (`Vec` of map indices) per query, for [`crate::recall`].
+    pub fn rankings(&self) -> Vec<Vec<usize>> {
+        (0..self.num_queries())
+            .map(|q| self.indices(q).to_vec())
+            .collect()
+    }
+}
+
+/// An exact kNN index over a fixed set of map descriptors.
+#[derive(Debug, Clone)]
+pub struct DescriptorIndex {
+    map: Descriptors,
+    /// ‖m‖² in f32, as the GEMM form uses them.
+    squared_norms: Vec<f32>,
+    max_norm: f64,
+    config: KnnConfig,
+}
+
+impl DescriptorIndex {
+    /// Indexes `map` with the default [`KnnConfig`].
+    pub fn new(map: Descriptors) -> Result<Self> {
+        Self::with_config(map, KnnConfig::default())
+    }
+
+    /// Indexes `map` with explicit block sizes.
+    pub fn with_config(map: Descriptors, config: KnnConfig) -> Result<Self> {
+        config.validate()?;
+        let squared_norms: Vec<f32> = map
+            .as_slice()
+            .chunks_exact(map.dim())
+            .map(|r| r.iter().map(|v| v * v).sum())
+            .collect();
+        let max_norm = map
+            .as_slice()
+            .chunks_exact(map.dim())
+            .map(|r| {
+                r.iter()
+                    .map(|&v| f64::from(v) * f64::from(v))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .fold(0.0, f64::max);
+        Ok(Self {
+            map,
+            squared_norms,
+            max_norm,
+            config,
+        })
+    }
+
+    /// The indexed map descriptors.
+    pub fn map(&self) -> &Descriptors {
+        &self.map
+    }
+
+    /// The `k` nearest map rows of each query (all map rows if the map has fewer than `k`).
+    ///
+    /// Errors: `k == 0`, or queries of another dimension than the map.
+    pub fn search(&self, queries: &Descriptors, k: usize) -> Result<Neighbours> {
+        let dim = check_dims(&self.map, queries, k)?;
+        let k = k.min(self.map.len());
+        let capacity = (k + self.config.extra_candidates).min(self.map.len());
+        let qb = self.config.query_block;
+
+        let per_block: Vec<(Vec<usize>, Vec<f32>)> = queries
+            .as_slice()
+            .par_chunks(qb * dim)
+            .map(|block| self.search_block(block, dim, k, capacity))
+            .collect();
+
+        let mut indices = Vec::with_capacity(queries.len() * k);
+        let mut distances = Vec::with_capacity(queries.len() * k);
+        for (i, d) in per_block {
+            indices.extend(i);
+            distances.extend(d);
+        }
+        Ok(Neighbours {
+            k,
+            indices,
+            distances,
+        })
+    }
+
+    fn search_block(
+        &self,
+        block: &[f32],
+        dim: usize,
+        k: usize,
+        capacity: usize,
+    ) -> (Vec<usize>, Vec<f32>) {
+        let nq = block.len() / dim;
+        let q_norms: Vec<f32> = block
+            .chunks_exact(dim)
+            .map(|r| r.iter().map(|v| v * v).sum())
+            .collect();
+        let mut heaps: Vec<BinaryHeap<Candidate>> = (0..nq)
+            .map(|_| BinaryHeap::with_capacity(capacity + 1))
+            .collect();
+        let mb = self.config.map_block.min(self.map.len());
+        let mut dots = vec![0f32; nq * mb];
+
+        for (block_index, map_block) in self.map.as_slice().chunks(mb * dim).enumerate() {
+            let nm = map_block.len() / dim;
+            let first = block_index * mb;
+            let dots = &mut dots[..nq * nm];
+            neg2_dot_products(block, map_block, dim, nq, nm, dots);
+            for (qi, heap) in heaps.iter_mut().enumerate() {
+                let row = &dots[qi * nm..(qi + 1) * nm];
+                let qn = q_norms[qi];
+                let map_norms = &self.squared_norms[first..first + nm];
+                for (j, (&d, &mn)) in row.iter().zip(map_norms).enumerate() {
+                    let approx = qn + mn + d;
+                    if heap.len() < capacity {
+                        heap.push(Candidate {
+                            approx,
+                            index: first + j,
+                        });
+                    } else if heap.peek().is_some_and(|worst| approx < worst.approx) {
+                        heap.pop();
+                        heap.push(Candidate {
+                            approx,
+                            index: first + j,
+                        });
+                    }
+                }
+            }
+        }
+
+        let mut indices = Vec::with_capacity(nq * k);
+        let mut distances = Vec::with_capacity(nq * k);
+        for (qi, heap) in heaps.into_iter().enumerate() {
+            let query = &block[qi * dim..(qi + 1) * dim];
+            let mut candidates = heap.into_sorted_vec(); // ascending approx
+            let exact_needed = candidates.len() < self.map.len() && {
+                // Rounding-error bound of the GEMM form relative to the exact distance
+                // (dot products and norms: γ_d (‖q‖ + ‖m‖)², plus the three f32 adds),
+                // with a safety factor of 2 that also covers the f64 reference.
+                let q_norm = f64::from(q_norms[qi]).sqrt();
+                let unit = f64::from(f32::EPSILON) / 2.0;
+                let bound = 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2);
+                let kth = f64::from(candidates[k - 1].approx);
+                let last = f64::from(candidates[candidates.len() - 1].approx);
+                // Any true top-k neighbour has approx <= kth + 2 * bound; if the list does
+                // not reach beyond that, a neighbour may have been cut: scan exactly.
+                last <= kth + 2.0 * bound
+            };
+            let ranked = if exact_needed {
+                exact_top_k(&self.map, query, k)
+            } else {
+                let mut exact: Vec<(f64, usize)> = candidates
+                    .drain(..)
+                    .map(|c| {
+                        (
+                            exact_squared_distance(query, self.map.row(c.index)),
+                            c.index,
+                        )
+                    })
+                    .collect();
+                exact.sort_by(cmp_neighbour);
+                exact.truncate(k);
+                exact
+            };
+            for (d2, i) in ranked {
+                indices.push(i);
+                distances.push(d2.sqrt() as f32);
+            }
+        }
+        (indices, distances)
+    }
+}
+
+/// Reference search: the exact squared distance from every query to every map row, sorted
+/// by (distance, index). Same results as [`DescriptorIndex::search`], much slower.
+pub fn brute_force_knn(map: &Descriptors, queries: &Descriptors, k: usize) -> Result<Neighbours> {
+    let dim = check_dims(map, queries, k)?;
+    let k = k.min(map.len());
+    let per_query: Vec<Vec<(f64, usize)>> = queries
+        .as_slice()
+        .par_chunks(dim)
+        .map(|q| exact_top_k(map, q, k))
+        .collect();
+    let mut indices = Vec::with_capacity(queries.len() * k);
+    let mut distances = Vec::with_capacity(queries.len() * k);
+    for ranked in per_query {
+        for (d2, i) in ranked {
+            indices.push(i);
+            distances.push(d2.sqrt() as f32);
+        }
+    }
+    Ok(Neighbours {
+        k,
+        indices,
+        distances,
+    })
+}
+
+fn check_dims(map: &Descriptors, queries: &Descriptors, k: usize) -> Result<usize> {
+    if k == 0 {
+        return Err(RetrievalError::InvalidConfig {
+            field: "k",
+            reason: "must be at least 1".into(),
+        });
+    }
+    if map.dim() != queries.dim() {
+        return Err(RetrievalError::DimensionMismatch {
+            map_dim: map.dim(),
+            query_dim: queries.dim(),
+        });
+    }
+    Ok(map.dim())
+}
+
+/// Σ (a_i − b_i)² accumulated in f64: the distance both searches rank by.
+fn exact_squared_distance(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| {
+            let d = f64::from(x) - f64::from(y);
+            d * d
+        })
+        .sum()
+}
+
+fn exact_top_k(map: &Descriptors, query: &[f32], k: usize) -> Vec<(f64, usize)> {
+    let mut all: Vec<(f64, usize)> = map
+        .as_slice()
+        .chunks_exact(map.dim())
+        .enumerate()
+        .map(|(i, m)| (exact_squared_distance(query, m), i))
+        .collect();
+    if k < all.len() {
+        all.select_nth_unstable_by(k - 1, cmp_neighbour);
+        all.truncate(k);
+    }
+    all.sort_by(cmp_neighbour);
+    all
+}
+
+fn cmp_neighbour(a: &(f64, usize), b: &(f64, usize)) -> Ordering {
+    a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+}
+
+/// `dst[i * nm + j] = −2 · q_i · m_j` for a row-major query block (`nq × dim`) and map
+/// block (`nm × dim`).
+fn neg2_dot_products(
+    queries: &[f32],
+    map: &[f32],
+    dim: usize,
+    nq: usize,
+    nm: usize,
+    dst: &mut [f32],
+) {
+    assert!(queries.len() >= nq * dim && map.len() >= nm * dim && dst.len() >= nq * nm);
+    // SAFETY: the assert above guarantees that every element gemm reads or writes is in
+    // bounds: dst is nq × nm row-major (row stride nm, column stride 1); lhs is the query
+    // block, nq × dim row-major; rhs is the transposed map block, element (kk, j) at
+    // map[j * dim + kk] (row stride 1, column stride dim). The slices do not overlap.
+    unsafe {
+        gemm::gemm(
+            nq,
+            nm,
+            dim,
+            dst.as_mut_ptr(),
+            1,
+            nm as isize,
+            false,
+            queries.as_ptr(),
+            1,
+            dim as isize,
+            map.as_ptr(),
+            dim as isize,
+            1,
+            0.0f32,
+            -2.0f32,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// A candidate in the per-query bounded max-heap (worst = largest approximate distance
+/// on top; ties broken by index so the heap order is total).
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    approx: f32,
+    index: usize,
+}
+
+impl PartialEq for Candidate {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == Ordering::Equal
+    }
+}
+impl Eq for Candidate {}
+impl PartialOrd for Candidate {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Candidate {
+    fn cmp(&self, other: &Self) -> Ordering {
+        self.approx
+            .total_cmp(&other.approx)
+            .then(self.index.cmp(&other.index))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random(set: &'static str, n: usize, dim: usize, seed: u64) -> Descriptors {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let data = (0..n * dim)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        Descriptors::new(set, data, dim).unwrap()
+    }
+
+    #[test]
+    fn matches_brute_force_on_random_data() {
+        let map = random("map", 1500, 48, 1);
+        let queries = random("queries", 300, 48, 2);
+        // Small blocks so several map and query blocks (and ragged last blocks) are used.
+        let config = KnnConfig {
+            query_block: 37,
+            map_block: 256,
+            extra_candidates: 8,
+        };
+        let index = DescriptorIndex::with_config(map.clone(), config).unwrap();
+        let fast = index.search(&queries, 25).unwrap();
+        let slow = brute_force_knn(&map, &queries, 25).unwrap();
+        assert_eq!(fast.k(), 25);
+        assert_eq!(fast.num_queries(), 300);
+        assert_eq!(fast, slow);
+        // Nearest first.
+        for q in 0..300 {
+            assert!(fast.distances(q).windows(2).all(|w| w[0] <= w[1]));
+        }
+    }
+
+    #[test]
+    fn brute_force_distance_is_euclidean() {
+        let map = Descriptors::from_rows("map", &[vec![0.0, 0.0], vec![3.0, 4.0], vec![1.0, 0.0]])
+            .unwrap();
+        let q = Descriptors::from_rows("q", &[vec![0.0, 0.0]]).unwrap();
+        let n = brute_force_knn(&map, &q, 3).unwrap();
+        assert_eq!(n.indices(0), &[0, 2, 1]);
+        assert_eq!(n.distances(0), &[0.0, 1.0, 5.0]);
+    }
+
+    #[test]
+    fn exact_ties_keep_lower_index_and_fall_back_when_needed() {
+        // 200 copies of one row: every distance ties, far beyond the candidate list, so the
+        // exactness check must trigger the exact scan and keep indices 0..k in order.
+        let mut rows = vec![vec![1.0f32, 2.0, 3.0]; 200];
+        rows.push(vec![1.0, 2.0, 3.5]);
+        let map = Descriptors::from_rows("map", &rows).unwrap();
+        let q = Descriptors::from_rows("q", &[vec![1.0, 2.0, 3.0], vec![1.0, 2.0, 3.6]]).unwrap();
+        let config = KnnConfig {
+            query_block: 1,
+            map_block: 64,
+            extra_candidates: 2,
+        };
+        let index = DescriptorIndex::with_config(map.clone(), config).unwrap();
+        let fast = index.search(&q, 5).unwrap();
+        assert_eq!(fast.indices(0), &[0, 1, 2, 3, 4]);
+        assert_eq!(fast.indices(1)[0], 200);
+        assert_eq!(&fast.indices(1)[1..], &[0, 1, 2, 3]);
+        assert_eq!(fast, brute_force_knn(&map, &q, 5).unwrap());
+    }
+
+    #[test]
+    fn k_larger_than_map_returns_whole_map() {
+        let map = random("map", 7, 5, 3);
+        let q = random("q", 4, 5, 4);
+        let fast = DescriptorIndex::new(map.clone())
+            .unwrap()
+            .search(&q, 25)
+            .unwrap();
+        assert_eq!(fast.k(), 7);
+        let mut all: Vec<usize> = fast.indices(2).to_vec();
+        all.sort_unstable();
+        assert_eq!(all, (0..7).collect::<Vec<_>>());
+        assert_eq!(fast, brute_force_knn(&map, &q, 25).unwrap());
+    }
+
+    #[test]
+    fn rejects_nan_with_position() {
+        let err =
+            Descriptors::new("query descriptors", vec![0.0, 1.0, f32::NAN, 2.0], 2).unwrap_err();
+        match err {
+            RetrievalError::NonFinite { set, row, col, .. } => {
+                assert_eq!((set, row, col), ("query descriptors", 1, 0));
+            }
+            other => panic!("unexpected error {other}"),
+        }
+        let err = Descriptors::new("map descriptors", vec![f32::INFINITY], 1).unwrap_err();
+        assert!(err
+            .to_string()
+            .contains("map descriptors: non-finite value inf at row 0, column 0"));
+    }
+
+    #[test]
+    fn rejects_mismatched_dimensions() {
+        let map = random("map", 10, 8, 5);
+        let q = random("q", 3, 4, 6);
+        let err = DescriptorIndex::new(map.clone())
+            .unwrap()
+            .search(&q, 1)
+            .unwrap_err();
+        assert!(matches!(
+            err,
+            RetrievalError::DimensionMismatch {
+                map_dim: 8,
+                query_dim: 4
+            }
+        ));
+        assert!(matches!(
+            brute_force_knn(&map, &q, 1),
+            Err(RetrievalError::DimensionMismatch { .. })
+        ));
+        let err = Descriptors::from_rows("q", &[vec![1.0, 2.0], vec![1.0]]).unwrap_err();
+        assert!(matches!(
+            err,
+            RetrievalError::RowLength {
+                row: 1,
+                len: 1,
+                expected: 2,
+                ..
+            }
+        ));
+        let err = Descriptors::new("q", vec![1.0; 7], 2).unwrap_err();
+        assert!(matches!(
+            err,
+            RetrievalError::RaggedDescriptors { len: 7, dim: 2, .. }
+        ));
+    }
+
+    #[test]
+    fn rejects_empty_sets_zero_dim_zero_k_and_huge_norms() {
+        assert!(matches!(
+            Descriptors::new("map descriptors", vec![], 4),
+            Err(RetrievalError::EmptySet {
+                set: "map descriptors"
+            })
+        ));
+        assert!(matches!(
+            Descriptors::from_rows("query descriptors", &[]),
+            Err(RetrievalError::EmptySet { .. })
+        ));
+        assert!(matches!(
+            Descriptors::new("m", vec![1.0], 0),
+            Err(RetrievalError::ZeroDimension { .. })
+        ));
+        let map = random("map", 3, 2, 7);
+        let err = DescriptorIndex::new(map.clone())
+            .unwrap()
+            .search(&map, 0)
+            .unwrap_err();
+        assert!(matches!(
+            err,
+            RetrievalError::InvalidConfig { field: "k", .. }
+        ));
+        assert!(matches!(
+            Descriptors::new("m", vec![1e20, 1e20], 2),
+            Err(RetrievalError::NormOverflow { row: 0, .. })
+        ));
+        let bad = KnnConfig {
+            query_block: 0,
+            ..KnnConfig::default()
+        };
+        assert!(matches!(
+            DescriptorIndex::with_config(map, bad),
+            Err(RetrievalError::InvalidConfig {
+                field: "query_block",
+                ..
+            })
+        ));
+    }
+}
