@@ -1,0 +1,23 @@
+//! RadarLoc radar network on candle, with hand-written dense convolution kernels.
+//!
+//! * [`RadarLoc`]: the published network (cylindrical CNN, four BasicBlocks, FPN from
+//!   levels 3 and 4, GeM), or the paper's variant with ECA ([`RadarLocConfig`]).
+//!   Parameter names are the PyTorch state-dict keys, so published weights load as they
+//!   are ([`weights::load_radarloc`]).
+//! * [`kernels`]: cylindrical convolution and the kernel = stride transposed convolution as
+//!   candle custom ops (CPU, f32/f64) with their own backward passes.
+//! * [`stock`]: the same ops with stock candle ops, the trusted (slow) reference.
+//!
+//! Input: `(B, 1, H, W)` normalised polar images, H = range rows, W = azimuth columns
+//! (128 × 384 in the paper); H and W must be multiples of 32.
+
+mod config;
+mod error;
+pub mod kernels;
+mod model;
+pub mod stock;
+pub mod weights;
+
+pub use config::{ConvKernels, RadarLocConfig, RadarLocVariant};
+pub use error::{RadarNetError, Result};
+pub use model::{is_buffer, BasicBlock, BatchNorm2d, CylConv2d, Eca, Gem, RadarLoc, Stages};

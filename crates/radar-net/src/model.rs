@@ -1,0 +1,457 @@
+//! The RadarLoc network: cylindrical CNN feature extractor, FPN head, GeM pooling.
+//!
+//! Parameter names are the published PyTorch state-dict keys (`fe_net.conv0.1.weight`,
+//! `fe_net.blocks.1.0.bn1.running_mean`, ..., `pooling.p`).
+
+use crate::config::{ConvKernels, RadarLocConfig, RadarLocVariant};
+use crate::{kernels, stock, RadarNetError, Result};
+use candle_core::{DType, Module, ModuleT, Tensor, Var};
+use candle_nn::{init, VarBuilder};
+
+fn param(vb: &VarBuilder, shape: &[usize], name: &str, hint: init::Init) -> Result<Tensor> {
+    vb.get_with_hints(shape, name, hint)
+        .map_err(|source| RadarNetError::Parameter {
+            name: format!("{}.{name}", vb.prefix()),
+            source,
+        })
+}
+
+/// True for state-dict entries that are buffers, not trainable parameters
+/// (BatchNorm running statistics): exclude them from an optimiser.
+pub fn is_buffer(name: &str) -> bool {
+    name.ends_with("running_mean")
+        || name.ends_with("running_var")
+        || name.ends_with("num_batches_tracked")
+}
+
+/// Convolution with circular padding along the width and zero padding along the height
+/// (PyTorch: `Sequential(CylindricalPad(p), Conv2d(padding=(p, 0), bias=False))`).
+#[derive(Debug, Clone)]
+pub struct CylConv2d {
+    weight: Tensor,
+    stride: usize,
+    pad: usize,
+    kernels: ConvKernels,
+}
+
+impl CylConv2d {
+    /// `weight` of shape `(co, ci, k, k)` under `vb`; padding `k / 2`, or `pad` if given.
+    pub fn new(
+        ci: usize,
+        co: usize,
+        k: usize,
+        stride: usize,
+        kernels: ConvKernels,
+        vb: &VarBuilder,
+    ) -> Result<Self> {
+        let fan_out = (co * k * k) as f64;
+        let hint = init::Init::Randn {
+            mean: 0.0,
+            stdev: (2.0 / fan_out).sqrt(),
+        };
+        let weight = param(vb, &[co, ci, k, k], "weight", hint)?;
+        Ok(Self {
+            weight,
+            stride,
+            pad: k / 2,
+            kernels,
+        })
+    }
+
+    /// The weight `(Co, Ci, k, k)`.
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+}
+
+impl Module for CylConv2d {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        match self.kernels {
+            ConvKernels::Custom => kernels::cyl_conv2d(x, &self.weight, self.stride, self.pad),
+            ConvKernels::Stock => stock::cyl_conv2d(x, &self.weight, self.stride, self.pad),
+        }
+    }
+}
+
+/// 2-D batch normalisation with PyTorch semantics: train mode normalises with the batch
+/// mean and biased variance over (B, H, W) and updates the running statistics with the
+/// unbiased variance; eval mode uses the running statistics.
+#[derive(Debug, Clone)]
+pub struct BatchNorm2d {
+    weight: Tensor,
+    bias: Tensor,
+    running_mean: Var,
+    running_var: Var,
+    eps: f64,
+    momentum: f64,
+}
+
+impl BatchNorm2d {
+    /// `weight`, `bias`, `running_mean`, `running_var` of length `c` under `vb`.
+    pub fn new(c: usize, eps: f64, momentum: f64, vb: &VarBuilder) -> Result<Self> {
+        let weight = param(vb, &[c], "weight", init::Init::Const(1.0))?;
+        let bias = param(vb, &[c], "bias", init::Init::Const(0.0))?;
+        let rm = param(vb, &[c], "running_mean", init::Init::Const(0.0))?;
+        let rv = param(vb, &[c], "running_var", init::Init::Const(1.0))?;
+        Ok(Self {
+            weight,
+            bias,
+            running_mean: Var::from_tensor(&rm)?,
+            running_var: Var::from_tensor(&rv)?,
+            eps,
+            momentum,
+        })
+    }
+
+    /// Running mean (updated by every train-mode forward).
+    pub fn running_mean(&self) -> &Tensor {
+        self.running_mean.as_tensor()
+    }
+
+    /// Running (unbiased) variance.
+    pub fn running_var(&self) -> &Tensor {
+        self.running_var.as_tensor()
+    }
+
+    fn per_channel(t: &Tensor) -> candle_core::Result<Tensor> {
+        t.reshape((1, (), 1, 1))
+    }
+}
+
+impl ModuleT for BatchNorm2d {
+    fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
+        let gamma = Self::per_channel(&self.weight)?;
+        let beta = Self::per_channel(&self.bias)?;
+        if train {
+            let (b, _, h, w) = x.dims4()?;
+            let n = (b * h * w) as f64;
+            if n < 2.0 {
+                candle_core::bail!(
+                    "BatchNorm2d in train mode needs more than one value per channel, got {:?}",
+                    x.shape()
+                )
+            }
+            let mean = x.mean_keepdim((0, 2, 3))?;
+            let xc = x.broadcast_sub(&mean)?;
+            let var = xc.sqr()?.mean_keepdim((0, 2, 3))?;
+            let m = self.momentum;
+            let rm = ((self.running_mean.as_tensor() * (1.0 - m))?
+                + (mean.flatten_all()?.detach() * m)?)?;
+            let rv = ((self.running_var.as_tensor() * (1.0 - m))?
+                + (var.flatten_all()?.detach() * (m * n / (n - 1.0)))?)?;
+            self.running_mean.set(&rm)?;
+            self.running_var.set(&rv)?;
+            let inv = (var + self.eps)?.sqrt()?.recip()?;
+            xc.broadcast_mul(&inv.broadcast_mul(&gamma)?)?
+                .broadcast_add(&beta)
+        } else {
+            let inv = (self.running_var.as_tensor() + self.eps)?.sqrt()?.recip()?;
+            let scale = (&self.weight * inv)?;
+            let shift = (&self.bias - (self.running_mean.as_tensor() * &scale)?)?;
+            x.broadcast_mul(&Self::per_channel(&scale)?)?
+                .broadcast_add(&Self::per_channel(&shift)?)
+        }
+    }
+}
+
+/// Efficient channel attention (ECA): `x · σ(conv1d_k(mean_{H,W}(x)))` over the channel axis.
+#[derive(Debug, Clone)]
+pub struct Eca {
+    weight: Tensor,
+    k: usize,
+}
+
+impl Eca {
+    /// Kernel size from the channel count (γ = 2, b = 1), forced odd.
+    pub fn kernel_size(c: usize) -> usize {
+        let t = (((c as f64).log2() + 1.0) / 2.0).abs() as usize;
+        if t % 2 == 1 {
+            t
+        } else {
+            t + 1
+        }
+    }
+
+    /// `conv.weight` of shape `(1, 1, k)` under `vb`.
+    pub fn new(c: usize, vb: &VarBuilder) -> Result<Self> {
+        let k = Self::kernel_size(c);
+        let bound = 1.0 / (k as f64).sqrt();
+        let weight = param(
+            &vb.pp("conv"),
+            &[1, 1, k],
+            "weight",
+            init::Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        )?;
+        Ok(Self { weight, k })
+    }
+}
+
+impl Module for Eca {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let (b, c, _, _) = x.dims4()?;
+        let y = x.mean((2, 3))?.reshape((b, 1, c))?;
+        let y = y.conv1d(&self.weight, (self.k - 1) / 2, 1, 1, 1)?;
+        let a = candle_nn::ops::sigmoid(&y)?.reshape((b, c, 1, 1))?;
+        x.broadcast_mul(&a)
+    }
+}
+
+/// ResNet BasicBlock with cylindrical 3 × 3 convolutions and a 1 × 1 strided downsample
+/// branch: `relu(bn2(conv2(relu(bn1(conv1(x))))) [· eca] + bn_ds(conv_ds(x)))`.
+#[derive(Debug, Clone)]
+pub struct BasicBlock {
+    conv1: CylConv2d,
+    bn1: BatchNorm2d,
+    conv2: CylConv2d,
+    bn2: BatchNorm2d,
+    ds_conv: CylConv2d,
+    ds_bn: BatchNorm2d,
+    eca: Option<Eca>,
+}
+
+impl BasicBlock {
+    /// Parameters under `vb` (`conv1.1`, `bn1`, `conv2.1`, `bn2`, `downsample.{0,1}`, `eca.conv`).
+    pub fn new(
+        inplanes: usize,
+        planes: usize,
+        stride: usize,
+        cfg: &RadarLocConfig,
+        vb: &VarBuilder,
+    ) -> Result<Self> {
+        let (eps, m, kn) = (cfg.bn_eps, cfg.bn_momentum, cfg.kernels);
+        Ok(Self {
+            conv1: CylConv2d::new(inplanes, planes, 3, stride, kn, &vb.pp("conv1").pp("1"))?,
+            bn1: BatchNorm2d::new(planes, eps, m, &vb.pp("bn1"))?,
+            conv2: CylConv2d::new(planes, planes, 3, 1, kn, &vb.pp("conv2").pp("1"))?,
+            bn2: BatchNorm2d::new(planes, eps, m, &vb.pp("bn2"))?,
+            ds_conv: CylConv2d::new(
+                inplanes,
+                planes,
+                1,
+                stride,
+                kn,
+                &vb.pp("downsample").pp("0"),
+            )?,
+            ds_bn: BatchNorm2d::new(planes, eps, m, &vb.pp("downsample").pp("1"))?,
+            eca: match cfg.variant {
+                RadarLocVariant::Published => None,
+                RadarLocVariant::Paper => Some(Eca::new(planes, &vb.pp("eca"))?),
+            },
+        })
+    }
+}
+
+impl ModuleT for BasicBlock {
+    fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
+        let y = self.conv1.forward(x)?.apply_t(&self.bn1, train)?.relu()?;
+        let mut y = self.conv2.forward(&y)?.apply_t(&self.bn2, train)?;
+        if let Some(eca) = &self.eca {
+            y = eca.forward(&y)?;
+        }
+        let d = self.ds_conv.forward(x)?.apply_t(&self.ds_bn, train)?;
+        (y + d)?.relu()
+    }
+}
+
+/// Generalised-mean pooling with a learnable exponent:
+/// `desc = mean_{H,W}(max(x, eps)^p)^(1/p)`, flattened to `(B, C)`.
+#[derive(Debug, Clone)]
+pub struct Gem {
+    p: Tensor,
+    eps: f64,
+}
+
+impl Gem {
+    /// `p` (shape `[1]`) under `vb`.
+    pub fn new(p: f64, eps: f64, vb: &VarBuilder) -> Result<Self> {
+        Ok(Self {
+            p: param(vb, &[1], "p", init::Init::Const(p))?,
+            eps,
+        })
+    }
+
+    /// The exponent tensor.
+    pub fn p(&self) -> &Tensor {
+        &self.p
+    }
+}
+
+impl Module for Gem {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let p = self.p.reshape((1, 1, 1, 1))?;
+        let y = x.maximum(self.eps)?.broadcast_pow(&p)?.mean((2, 3))?;
+        y.broadcast_pow(&self.p.reshape((1, 1))?.recip()?)
+    }
+}
+
+/// Intermediate feature maps of one forward pass (for locating a mismatch).
+#[derive(Debug, Clone)]
+pub struct Stages {
+    /// After conv0 + bn0 + ReLU.
+    pub conv0: Tensor,
+    /// Outputs of the four blocks.
+    pub blocks: [Tensor; 4],
+    /// FPN output (GeM input).
+    pub fpn: Tensor,
+}
+
+/// The RadarLoc radar network (`RadarNet(FPNFeatureExtractor, GeM)` of the published code).
+#[derive(Debug, Clone)]
+pub struct RadarLoc {
+    cfg: RadarLocConfig,
+    conv0: CylConv2d,
+    bn0: BatchNorm2d,
+    blocks: Vec<BasicBlock>,
+    lateral3: CylConv2d,
+    lateral4: CylConv2d,
+    tconv_weight: Tensor,
+    tconv_bias: Tensor,
+    pooling: Gem,
+    dtype: DType,
+}
+
+impl RadarLoc {
+    /// Builds the network from `vb` (weights loaded from a state dict, or fresh
+    /// Kaiming-initialised variables from a `VarMap`).
+    pub fn new(cfg: &RadarLocConfig, vb: VarBuilder) -> Result<Self> {
+        cfg.validate()?;
+        let fe = vb.pp("fe_net");
+        let kn = cfg.kernels;
+        let c0 = cfg.conv0_channels;
+        let conv0 = CylConv2d::new(
+            cfg.in_channels,
+            c0,
+            cfg.conv0_kernel,
+            cfg.conv0_stride,
+            kn,
+            &fe.pp("conv0").pp("1"),
+        )?;
+        let bn0 = BatchNorm2d::new(c0, cfg.bn_eps, cfg.bn_momentum, &fe.pp("bn0"))?;
+        let mut blocks = Vec::with_capacity(4);
+        let mut inplanes = c0;
+        for (i, &planes) in cfg.planes.iter().enumerate() {
+            let vb = fe.pp("blocks").pp((i + 1).to_string()).pp("0");
+            blocks.push(BasicBlock::new(inplanes, planes, 2, cfg, &vb)?);
+            inplanes = planes;
+        }
+        let f = cfg.fpn_channels;
+        let lateral3 = CylConv2d::new(cfg.planes[2], f, 1, 1, kn, &fe.pp("conv1x1").pp("3"))?;
+        let lateral4 = CylConv2d::new(cfg.planes[3], f, 1, 1, kn, &fe.pp("conv1x1").pp("4"))?;
+        let tv = fe.pp("tconv").pp("4");
+        // torch's fan_out for a ConvTranspose2d weight (in, out, k, k) is in·k·k
+        let tconv_hint = init::Init::Randn {
+            mean: 0.0,
+            stdev: (2.0 / (f * 4) as f64).sqrt(),
+        };
+        let tconv_weight = param(&tv, &[f, f, 2, 2], "weight", tconv_hint)?;
+        let tconv_bias = param(&tv, &[f], "bias", init::Init::Const(0.0))?;
+        let pooling = Gem::new(cfg.gem_p, cfg.gem_eps, &vb.pp("pooling"))?;
+        Ok(Self {
+            cfg: cfg.clone(),
+            conv0,
+            bn0,
+            blocks,
+            lateral3,
+            lateral4,
+            tconv_weight,
+            tconv_bias,
+            pooling,
+            dtype: vb.dtype(),
+        })
+    }
+
+    /// The configuration the network was built with.
+    pub fn config(&self) -> &RadarLocConfig {
+        &self.cfg
+    }
+
+    /// Descriptor length.
+    pub fn descriptor_dim(&self) -> usize {
+        self.cfg.fpn_channels
+    }
+
+    /// Checks that `x` is a `(B, C, H, W)` batch this network accepts.
+    pub fn check_input(&self, x: &Tensor) -> Result<()> {
+        let bad = |reason: String| {
+            Err(RadarNetError::Input {
+                shape: x.dims().to_vec(),
+                dtype: x.dtype(),
+                reason,
+            })
+        };
+        let &[b, c, h, w] = x.dims() else {
+            return bad("expected a 4-D (batch, channel, range, azimuth) tensor".into());
+        };
+        if x.dtype() != self.dtype {
+            return bad(format!("dtype must be the weights' dtype {:?}", self.dtype));
+        }
+        if b == 0 {
+            return bad("empty batch".into());
+        }
+        if c != self.cfg.in_channels {
+            return bad(format!("expected {} channel(s)", self.cfg.in_channels));
+        }
+        let m = self.cfg.size_multiple();
+        if h == 0 || w == 0 || h % m != 0 || w % m != 0 {
+            return bad(format!(
+                "height and width must be positive multiples of {m}"
+            ));
+        }
+        Ok(())
+    }
+
+    /// Feature maps of every stage.
+    pub fn stages_t(&self, x: &Tensor, train: bool) -> Result<Stages> {
+        self.check_input(x)?;
+        let conv0 = self.conv0.forward(x)?.apply_t(&self.bn0, train)?.relu()?;
+        let b1 = self.blocks[0].forward_t(&conv0, train)?;
+        let b2 = self.blocks[1].forward_t(&b1, train)?;
+        let b3 = self.blocks[2].forward_t(&b2, train)?;
+        let b4 = self.blocks[3].forward_t(&b3, train)?;
+        let z = self.lateral4.forward(&b4)?;
+        let z = match self.cfg.kernels {
+            ConvKernels::Custom => kernels::conv_transpose_k_eq_s(&z, &self.tconv_weight)?,
+            ConvKernels::Stock => stock::conv_transpose_k_eq_s(&z, &self.tconv_weight)?,
+        };
+        let z = z.broadcast_add(&self.tconv_bias.reshape((1, (), 1, 1))?)?;
+        let fpn = (z + self.lateral3.forward(&b3)?)?;
+        Ok(Stages {
+            conv0,
+            blocks: [b1, b2, b3, b4],
+            fpn,
+        })
+    }
+
+    /// Descriptors `(B, fpn_channels)`; `train` selects batch statistics (and updates the
+    /// running statistics) instead of the running statistics.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let s = self.stages_t(x, train)?;
+        Ok(self.pooling.forward(&s.fpn)?)
+    }
+
+    /// Every BatchNorm layer with its state-dict prefix (for checking running statistics).
+    pub fn batch_norms(&self) -> Vec<(String, &BatchNorm2d)> {
+        let mut v = vec![("fe_net.bn0".to_string(), &self.bn0)];
+        for (i, b) in self.blocks.iter().enumerate() {
+            let p = format!("fe_net.blocks.{}.0", i + 1);
+            v.push((format!("{p}.bn1"), &b.bn1));
+            v.push((format!("{p}.bn2"), &b.bn2));
+            v.push((format!("{p}.downsample.1"), &b.ds_bn));
+        }
+        v
+    }
+
+    /// GeM pooling.
+    pub fn pooling(&self) -> &Gem {
+        &self.pooling
+    }
+}
+
+impl ModuleT for RadarLoc {
+    fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
+        RadarLoc::forward_t(self, x, train).map_err(candle_core::Error::wrap)
+    }
+}
