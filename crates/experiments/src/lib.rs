@@ -2,8 +2,12 @@
 //! configs and run folders; `xtask` calls into it, nothing else depends on it.
 
 pub mod baselines;
+pub mod config;
 pub mod embed;
+mod error;
 pub mod list_readings;
 pub mod prepare;
 pub mod show_scan;
 pub mod synth;
+
+pub use error::{ExperimentError, Result};
