@@ -1,1 +1,68 @@
-fn main() {}
+//! Preprocessing throughput on the real MulRan fixture scan: PNG decode, both area
+//! downsamplings (384×128 and 120×40), and the whole chain, in scans/s.
+//!
+//! `cargo bench -p radarloc-polar --bench preprocess`
+
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+
+use criterion::{criterion_group, Criterion, Throughput};
+use radarloc_polar::{
+    decode_mulran_polar, AreaResizer, DecodeConfig, NETWORK_SIZE, SCAN_CONTEXT_SIZE,
+};
+
+fn scan_path() -> PathBuf {
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/fixtures/real/mulran/KAIST03/polar/1567410201812840928.png"
+    ))
+}
+
+fn preprocess(c: &mut Criterion) {
+    let path = scan_path();
+    let cfg = DecodeConfig::default();
+    let scan = decode_mulran_polar(&path, &cfg).expect("fixture scan decodes");
+    let (w, h) = (scan.image.width(), scan.image.height());
+    let big = AreaResizer::new(w, h, NETWORK_SIZE.width, NETWORK_SIZE.height).expect("plan");
+    let small =
+        AreaResizer::new(w, h, SCAN_CONTEXT_SIZE.width, SCAN_CONTEXT_SIZE.height).expect("plan");
+
+    let mut group = c.benchmark_group("preprocess_mulran");
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("decode", |b| {
+        b.iter(|| decode_mulran_polar(black_box(&path), &cfg).expect("decode"))
+    });
+    group.bench_function("area_384x128", |b| {
+        b.iter(|| big.resize(black_box(&scan.image)).expect("resize"))
+    });
+    group.bench_function("area_120x40", |b| {
+        b.iter(|| small.resize(black_box(&scan.image)).expect("resize"))
+    });
+    group.bench_function("decode_and_both", |b| {
+        b.iter(|| full(black_box(&path), &cfg, &big, &small))
+    });
+    group.finish();
+}
+
+fn full(path: &Path, cfg: &DecodeConfig, big: &AreaResizer, small: &AreaResizer) -> usize {
+    let scan = decode_mulran_polar(path, cfg).expect("decode");
+    let a = big.resize(&scan.image).expect("resize");
+    let b = small.resize(&scan.image).expect("resize");
+    a.data().len() + b.data().len()
+}
+
+criterion_group!(benches, preprocess);
+
+fn main() {
+    if !scan_path().is_file() {
+        eprintln!(
+            "SKIP preprocess bench: fixture scan {} is absent",
+            scan_path().display()
+        );
+        return;
+    }
+    benches();
+    criterion::Criterion::default()
+        .configure_from_args()
+        .final_summary();
+}

@@ -13,6 +13,8 @@
 //! the scene seen from above. Each pixel samples the polar image bilinearly: range bin `r`
 //! is centred at `(r + ½) · resolution`, column `a` at `first_azimuth + a · 360°/N`,
 //! wrapping around in azimuth. Pixels beyond `max_range` (or the last range bin) are 0.
+//! When one output pixel spans more than 1.5 range bins, the range axis is first
+//! area-downsampled to about one bin per pixel, so thin echoes do not vanish.
 
 use std::f64::consts::TAU;
 
@@ -20,6 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{PolarError, Result};
 use crate::image::PolarImage;
+use crate::resize::AreaResizer;
 use crate::scan::{AzimuthDirection, PolarGeometry};
 
 /// Where angle 0 points in the rendered image.
@@ -122,6 +125,17 @@ pub fn render_cartesian(
     let max_range = config.max_range_m.unwrap_or(full_range);
     let n = config.size_px;
     let cell = 2.0 * max_range / n as f64;
+    // When a pixel spans several range bins, area-average the range axis first so thin
+    // echoes are not skipped by point sampling.
+    let coarse;
+    let (image, res) = if cell > 1.5 * res {
+        let new_bins = ((full_range / cell).ceil() as usize).clamp(1, bins);
+        coarse = AreaResizer::new(azimuths, bins, azimuths, new_bins)?.resize(image)?;
+        (&coarse, full_range / new_bins as f64)
+    } else {
+        (image, res)
+    };
+    let bins = image.range_bins();
     let centre = (n as f64 - 1.0) / 2.0;
     let zero = match config.azimuth_zero {
         AzimuthZero::Up => TAU / 4.0,

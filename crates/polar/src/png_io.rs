@@ -138,11 +138,16 @@ pub fn write_gray_png_atomic(
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
-    let tmp = tempfile::Builder::new()
-        .prefix(".tmp-")
-        .suffix(".png")
-        .tempfile_in(dir)
-        .map_err(io_err)?;
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".tmp-").suffix(".png");
+    // Temporary files are private (0600) by default; the final image is an ordinary
+    // file (0644 less the umask).
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o644));
+    }
+    let tmp = builder.tempfile_in(dir).map_err(io_err)?;
     {
         let mut buf = BufWriter::new(tmp.as_file());
         write_gray8_png_to(&mut buf, width, height, pixels, path)?;

@@ -29,6 +29,7 @@ pub enum ScanLayout {
     MulranOxfordForm,
     /// Oxford Radar RobotCar `radar/<t_us>.png`: 400 rows (azimuth) × (11 + 3768) columns,
     /// µs timestamps.
+    #[serde(rename = "robotcar")]
     RobotCar,
 }
 
@@ -194,4 +195,23 @@ pub struct PolarGeometry {
     pub direction: AzimuthDirection,
     /// Angle of column 0 measured from the sensor's forward axis, in radians.
     pub first_azimuth_rad: f64,
+}
+
+impl PolarGeometry {
+    /// Geometry of an image area-downsampled from a full scan of `source` to
+    /// `range_bins × azimuths`: the full range spread over `range_bins` rows, the source's
+    /// azimuth direction, column `a` centred at `(a + ½) · 360°/azimuths`.
+    pub fn downsampled(
+        source: ScanLayout,
+        range_bins: usize,
+        azimuths: usize,
+        config: &crate::DecodeConfig,
+    ) -> Self {
+        let full_range = config.range_resolution_m(source) * source.range_bins() as f64;
+        Self {
+            range_resolution_m: full_range / range_bins.max(1) as f64,
+            direction: source.azimuth_direction(),
+            first_azimuth_rad: 0.5 * std::f64::consts::TAU / azimuths.max(1) as f64,
+        }
+    }
 }

@@ -346,3 +346,24 @@ fn atomic_png_write_rejects_bad_buffers_and_missing_folders() {
     let err = write_gray_png_atomic(&nowhere, 2, 2, &[0u8; 4]).unwrap_err();
     assert!(matches!(err, PolarError::Io { path, .. } if path == nowhere));
 }
+
+#[cfg(unix)]
+#[test]
+fn atomically_written_pngs_are_readable_by_others() {
+    use std::os::unix::fs::PermissionsExt;
+    let (_d, dir) = tmp();
+    let path = dir.join("x.png");
+    write_gray_png_atomic(&path, 2, 2, &[1, 2, 3, 4]).unwrap();
+    let mode = std::fs::metadata(&path).unwrap().permissions().mode();
+    assert_eq!(mode & 0o044, 0o044 & !umask(), "mode {mode:o}");
+}
+
+#[cfg(unix)]
+fn umask() -> u32 {
+    // The group/other read bits a freshly created ordinary file gets.
+    let (_d, dir) = tmp();
+    let probe = dir.join("probe");
+    std::fs::write(&probe, b"").unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    !std::fs::metadata(&probe).unwrap().permissions().mode() & 0o777
+}
