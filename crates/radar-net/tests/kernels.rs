@@ -1,0 +1,215 @@
+//! The custom kernels against stock candle ops and against direct loops, forward and
+//! backward, on random shapes (batch 1 included, odd sizes included), in f32 and f64.
+
+mod common;
+
+use anyhow::Result;
+use candle_core::{DType, Device, Tensor, Var};
+use common::rel_to_max;
+use radarloc_radar_net::{kernels, stock};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn randn(rng: &mut ChaCha8Rng, dims: &[usize], dtype: DType) -> Result<Tensor> {
+    let n: usize = dims.iter().product();
+    let v: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    Ok(Tensor::from_vec(v, dims, &Device::Cpu)?.to_dtype(dtype)?)
+}
+
+fn vec4(t: &Tensor) -> Result<Vec<f64>> {
+    Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
+}
+
+/// Direct-loop cylindrical convolution: forward, backward-input, backward-weight (f64).
+struct Naive {
+    dims: [usize; 4],
+    co: usize,
+    k: usize,
+    s: usize,
+    p: usize,
+}
+
+impl Naive {
+    fn out_hw(&self) -> (usize, usize) {
+        let [_, _, h, w] = self.dims;
+        ((h + 2 * self.p - self.k) / self.s + 1, (w + 2 * self.p - self.k) / self.s + 1)
+    }
+    /// Calls `f(x_index, w_index, y_index)` for every multiply-add of the convolution.
+    fn taps(&self, mut f: impl FnMut(usize, usize, usize)) {
+        let [b, ci, h, w] = self.dims;
+        let (ho, wo) = self.out_hw();
+        let k = self.k;
+        for bi in 0..b {
+            for o in 0..self.co {
+                for oh in 0..ho {
+                    for ow in 0..wo {
+                        let yi = ((bi * self.co + o) * ho + oh) * wo + ow;
+                        for c in 0..ci {
+                            for kh in 0..k {
+                                let ih = (oh * self.s + kh) as isize - self.p as isize;
+                                if ih < 0 || ih >= h as isize {
+                                    continue;
+                                }
+                                for kw in 0..k {
+                                    let iw = (ow * self.s + kw + w - self.p) % w;
+                                    let xi = ((bi * ci + c) * h + ih as usize) * w + iw;
+                                    let wi = ((o * ci + c) * k + kh) * k + kw;
+                                    f(xi, wi, yi);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn check_conv(rng: &mut ChaCha8Rng, dims: [usize; 4], co: usize, k: usize, s: usize, dtype: DType) -> Result<()> {
+    let p = k / 2;
+    let tol = if dtype == DType::F64 { 1e-12 } else { 2e-6 };
+    let x = Var::from_tensor(&randn(rng, &dims, dtype)?)?;
+    let w = Var::from_tensor(&randn(rng, &[co, dims[1], k, k], dtype)?)?;
+    let y = kernels::cyl_conv2d(x.as_tensor(), w.as_tensor(), s, p)?;
+    let g = randn(rng, y.dims(), dtype)?;
+    let grads = (&y * &g)?.sum_all()?.backward()?;
+    let dx = grads.get(x.as_tensor()).expect("dx");
+    let dw = grads.get(w.as_tensor()).expect("dw");
+
+    // direct loops
+    let naive = Naive { dims, co, k, s, p };
+    let (xv, wv, gv) = (vec4(x.as_tensor())?, vec4(w.as_tensor())?, vec4(&g)?);
+    let (ho, wo) = naive.out_hw();
+    let mut yn = vec![0.0; dims[0] * co * ho * wo];
+    let mut dxn = vec![0.0; xv.len()];
+    let mut dwn = vec![0.0; wv.len()];
+    naive.taps(|xi, wi, yi| {
+        yn[yi] += xv[xi] * wv[wi];
+        dxn[xi] += gv[yi] * wv[wi];
+        dwn[wi] += gv[yi] * xv[xi];
+    });
+    let tag = format!("conv {dims:?} co={co} k={k} s={s} {dtype:?}");
+    let cpu = &Device::Cpu;
+    for (name, got, want) in [
+        ("fwd", &y, Tensor::from_vec(yn, y.dims(), cpu)?),
+        ("bwd-input", dx, Tensor::from_vec(dxn, dx.dims(), cpu)?),
+        ("bwd-weight", dw, Tensor::from_vec(dwn, dw.dims(), cpu)?),
+    ] {
+        let r = rel_to_max(got, &want)?;
+        anyhow::ensure!(r <= tol, "{tag} {name} vs loops: {r:.2e}");
+    }
+
+    // stock candle: forward always; backward where candle 0.11.1 supports the shape
+    let ys = stock::cyl_conv2d(x.as_tensor(), w.as_tensor(), s, p)?;
+    anyhow::ensure!(rel_to_max(&y, &ys)? <= tol, "{tag} fwd vs stock");
+    match (&ys * &g)?.sum_all()?.backward() {
+        Ok(gs) => {
+            let r1 = rel_to_max(dx, gs.get(x.as_tensor()).expect("stock dx"))?;
+            let r2 = rel_to_max(dw, gs.get(w.as_tensor()).expect("stock dw"))?;
+            anyhow::ensure!(r1 <= tol && r2 <= tol, "{tag} bwd vs stock: {r1:.2e} {r2:.2e}");
+        }
+        Err(e) => eprintln!("{tag}: stock candle backward fails ({e}), checked against loops only"),
+    }
+    Ok(())
+}
+
+#[test]
+fn cyl_conv_matches_stock_and_loops() -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for dtype in [DType::F32, DType::F64] {
+        for &(k, s) in &[(1, 1), (1, 2), (3, 1), (3, 2), (5, 1), (5, 2)] {
+            for &dims in &[[1, 3, 7, 8], [2, 4, 8, 7], [3, 2, 9, 11], [1, 5, 6, 6], [2, 3, 5, 13]] {
+                let co = rng.random_range(1..6);
+                check_conv(&mut rng, dims, co, k, s, dtype)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn cyl_conv_stride2_odd_size_where_stock_backward_fails() -> Result<()> {
+    // candle 0.11.1's conv2d backward: "shape mismatch in add, lhs: [1, 2, 7, 8], rhs: [1, 2, 7, 7]"
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let x = Var::from_tensor(&randn(&mut rng, &[1, 2, 7, 8], DType::F32)?)?;
+    let w = randn(&mut rng, &[3, 2, 3, 3], DType::F32)?;
+    let stock_bwd = x.as_tensor().conv2d(&w, 1, 2, 1, 1)?.sum_all()?.backward();
+    eprintln!("stock candle conv2d backward, stride 2, 7x8: {:?}", stock_bwd.as_ref().err().map(|e| e.to_string()));
+    check_conv(&mut rng, [1, 2, 7, 8], 3, 3, 2, DType::F32)?;
+    check_conv(&mut rng, [2, 2, 7, 8], 3, 3, 2, DType::F64)
+}
+
+#[test]
+fn cyl_conv_is_equivariant_to_azimuth_roll() -> Result<()> {
+    // rolling the input by `s·r` columns rolls a stride-s output by r columns
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let x = randn(&mut rng, &[2, 3, 8, 16], DType::F64)?;
+    let w = randn(&mut rng, &[4, 3, 3, 3], DType::F64)?;
+    let roll = |t: &Tensor, r: usize| -> Result<Tensor> {
+        let w = t.dim(3)?;
+        Ok(Tensor::cat(&[t.narrow(3, w - r, r)?, t.narrow(3, 0, w - r)?], 3)?)
+    };
+    let y = kernels::cyl_conv2d(&x, &w, 2, 1)?;
+    let y_rolled_in = kernels::cyl_conv2d(&roll(&x, 6)?, &w, 2, 1)?;
+    let r = rel_to_max(&y_rolled_in, &roll(&y, 3)?)?;
+    anyhow::ensure!(r < 1e-13, "roll equivariance broken: {r:.2e}");
+    Ok(())
+}
+
+#[test]
+fn cyl_conv_rejects_bad_shapes() -> Result<()> {
+    let x = Tensor::zeros((1, 3, 8, 8), DType::F32, &Device::Cpu)?;
+    let w = Tensor::zeros((4, 2, 3, 3), DType::F32, &Device::Cpu)?;
+    let e = kernels::cyl_conv2d(&x, &w, 1, 1).unwrap_err().to_string();
+    anyhow::ensure!(e.contains("3 channels"), "{e}");
+    let w = Tensor::zeros((4, 3, 3, 3), DType::F32, &Device::Cpu)?;
+    let e = kernels::cyl_conv2d(&x, &w, 0, 1).unwrap_err().to_string();
+    anyhow::ensure!(e.contains("stride"), "{e}");
+    let e = kernels::cyl_conv2d(&x, &w.to_dtype(DType::F64)?, 1, 1).unwrap_err().to_string();
+    anyhow::ensure!(e.contains("f32 and f64"), "{e}");
+    let tiny = Tensor::zeros((1, 3, 1, 1), DType::F32, &Device::Cpu)?;
+    let w5 = Tensor::zeros((4, 3, 5, 5), DType::F32, &Device::Cpu)?;
+    let e = kernels::cyl_conv2d(&tiny, &w5, 1, 2).unwrap_err().to_string();
+    anyhow::ensure!(e.contains("exceeds the input width"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn tconv_matches_stock() -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for dtype in [DType::F32, DType::F64] {
+        let tol = if dtype == DType::F64 { 1e-12 } else { 2e-6 };
+        for &(dims, co, s) in &[([1, 3, 4, 5], 2, 2), ([3, 4, 3, 7], 5, 2), ([2, 2, 5, 3], 3, 3), ([1, 6, 1, 1], 4, 2)] {
+            let x = Var::from_tensor(&randn(&mut rng, &dims, dtype)?)?;
+            let w = Var::from_tensor(&randn(&mut rng, &[dims[1], co, s, s], dtype)?)?;
+            let y = kernels::conv_transpose_k_eq_s(x.as_tensor(), w.as_tensor())?;
+            let ys = stock::conv_transpose_k_eq_s(x.as_tensor(), w.as_tensor())?;
+            let g = randn(&mut rng, y.dims(), dtype)?;
+            let gc = (&y * &g)?.sum_all()?.backward()?;
+            let gs = (&ys * &g)?.sum_all()?.backward()?;
+            let tag = format!("tconv {dims:?} co={co} s={s} {dtype:?}");
+            anyhow::ensure!(rel_to_max(&y, &ys)? <= tol, "{tag} fwd");
+            for (name, v) in [("dx", &x), ("dw", &w)] {
+                let r = rel_to_max(gc.get(v.as_tensor()).expect("custom"), gs.get(v.as_tensor()).expect("stock"))?;
+                anyhow::ensure!(r <= tol, "{tag} {name}: {r:.2e}");
+            }
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn standalone_backward_ops_match_autograd() -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let dims = [4, 6, 10, 12];
+    let x = Var::from_tensor(&randn(&mut rng, &dims, DType::F64)?)?;
+    let w = Var::from_tensor(&randn(&mut rng, &[5, 6, 3, 3], DType::F64)?)?;
+    let y = kernels::cyl_conv2d(x.as_tensor(), w.as_tensor(), 1, 1)?;
+    let g = randn(&mut rng, y.dims(), DType::F64)?;
+    let grads = (&y * &g)?.sum_all()?.backward()?;
+    let dx = kernels::cyl_conv2d_bwd_input(&g, w.as_tensor(), &dims, 1, 1)?;
+    let dw = kernels::cyl_conv2d_bwd_weight(x.as_tensor(), &g, &[5, 6, 3, 3], 1, 1)?;
+    anyhow::ensure!(rel_to_max(&dx, grads.get(x.as_tensor()).expect("dx"))? < 1e-14);
+    anyhow::ensure!(rel_to_max(&dw, grads.get(w.as_tensor()).expect("dw"))? < 1e-14);
+    Ok(())
+}
