@@ -161,16 +161,23 @@ pub fn write_table(report: &ReadingsReport, out: &mut impl Write) -> io::Result<
         report.selection.max_pose_time_diff_s,
         report.selection.min_displacement_m
     )?;
+    let w = report
+        .sequences
+        .iter()
+        .map(|s| s.sequence.len())
+        .max()
+        .unwrap_or(0)
+        .max("sequence".len());
     writeln!(
         out,
-        "{:<40} {:>6} {:>7} {:>8} {:>6} {:>8} {:>7}",
+        "{:<w$} {:>6} {:>7} {:>8} {:>6} {:>8} {:>7}",
         "sequence", "sensor", "files", "rej_dt", "empty", "dropped", "kept"
     )?;
     for s in &report.sequences {
         let c = &s.counts;
         writeln!(
             out,
-            "{:<40} {:>6} {:>7} {:>8} {:>6} {:>8} {:>7}",
+            "{:<w$} {:>6} {:>7} {:>8} {:>6} {:>8} {:>7}",
             s.sequence, s.sensor, c.files, c.rejected_time, c.empty, c.dropped_displacement, c.kept
         )?;
     }
@@ -396,6 +403,47 @@ mod tests {
             err.to_string().contains(&bad.display().to_string()),
             "{err}"
         );
+        Ok(())
+    }
+
+    /// The real RobotCar fixture (3 scans, gps.csv but no ins.csv), with GPS poses.
+    #[test]
+    fn robotcar_fixture_with_gps_poses() -> anyhow::Result<()> {
+        let root = PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../../shared/fixtures/real/robotcar"
+        ));
+        if !root.is_dir() {
+            eprintln!("skipping: fixtures folder {} is absent", root.display());
+            return Ok(());
+        }
+        let mut config = DatasetConfig::default();
+        config.robotcar.pose_source = radarloc_datasets::RobotCarPoseSource::Gps;
+        let report = list_readings(&root, DatasetKind::RobotCar, None, None, &config)?;
+        assert_eq!(report.sequences.len(), 1);
+        let s = &report.sequences[0];
+        assert_eq!(s.time_unit, TimeUnit::Microseconds);
+        assert_eq!(
+            (s.counts.files, s.counts.rejected_time, s.counts.kept),
+            (3, 0, 3)
+        );
+        assert_eq!(s.readings[0].timestamp, 1_547_131_046_353_776);
+        // GPS fixes are 5 Hz-ish: the matched fix is within 0.1 s (100 000 us).
+        assert!(s
+            .readings
+            .iter()
+            .all(|r| (r.timestamp - r.pose_timestamp).abs() <= 100_000));
+
+        // The default pose source (ins.csv) is absent in the fixture: a clear error.
+        let err = list_readings(
+            &root,
+            DatasetKind::RobotCar,
+            None,
+            None,
+            &DatasetConfig::default(),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("ins.csv"), "{err}");
         Ok(())
     }
 }
