@@ -51,7 +51,19 @@ fn full(path: &Path, cfg: &DecodeConfig, big: &AreaResizer, small: &AreaResizer)
     a.data().len() + b.data().len()
 }
 
-criterion_group!(benches, preprocess);
+fn config() -> Criterion {
+    // Reports go to the workspace's target folder, not beside the crate.
+    Criterion::default().output_directory(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../target/criterion"
+    )))
+}
+
+criterion_group! {
+    name = benches;
+    config = config();
+    targets = preprocess
+}
 
 fn main() {
     if !scan_path().is_file() {
@@ -62,7 +74,5 @@ fn main() {
         return;
     }
     benches();
-    criterion::Criterion::default()
-        .configure_from_args()
-        .final_summary();
+    config().configure_from_args().final_summary();
 }
