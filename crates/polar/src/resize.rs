@@ -36,14 +36,15 @@
 use crate::error::{PolarError, Result};
 use crate::image::PolarImage;
 
-/// Per-axis table of an area resize, stored padded: every destination index has exactly
-/// `taps` `(source index, weight)` pairs, the real ones first in OpenCV's order, then
-/// zero-weight padding (which leaves the f32 sums bit-identical: `x + S·0 = x` for the
-/// non-negative finite values involved).
+/// Per-axis table of an area resize. The taps of one destination cell always cover
+/// consecutive source pixels (left partial, full ones, right partial), so a cell is stored
+/// as its first source index plus `taps` weights: the real ones first, in OpenCV's order,
+/// then zero-weight padding, which leaves the f32 sums bit-identical (`x + S·0 = x` for
+/// the non-negative finite values involved).
 #[derive(Debug, Clone)]
 struct AxisTable {
     taps: usize,
-    src_index: Vec<u32>,
+    first: Vec<u32>,
     weight: Vec<f32>,
 }
 
@@ -94,28 +95,32 @@ fn area_taps(src_size: usize, dst_size: usize, scale: f64) -> Vec<Tap> {
 
 impl AxisTable {
     fn new(taps: &[Tap], dst_size: usize) -> Self {
-        let mut counts = vec![0usize; dst_size];
+        let mut first = vec![u32::MAX; dst_size];
+        let mut last = vec![0u32; dst_size];
         for t in taps {
-            counts[t.dst] += 1;
+            let s = t.src as u32;
+            first[t.dst] = first[t.dst].min(s);
+            last[t.dst] = last[t.dst].max(s);
         }
-        let width = counts.iter().copied().max().unwrap_or(1).max(1);
-        let mut src_index = vec![0u32; dst_size * width];
+        for f in &mut first {
+            if *f == u32::MAX {
+                *f = 0;
+            }
+        }
+        let width = first
+            .iter()
+            .zip(&last)
+            .map(|(&f, &l)| (l.saturating_sub(f) + 1) as usize)
+            .max()
+            .unwrap_or(1);
         let mut weight = vec![0f32; dst_size * width];
-        let mut filled = vec![0usize; dst_size];
         for t in taps {
-            let k = t.dst * width + filled[t.dst];
-            src_index[k] = t.src as u32;
-            weight[k] = t.weight;
-            filled[t.dst] += 1;
-        }
-        // Padding taps repeat a valid source index with weight 0.
-        for (cell, &n) in src_index.chunks_exact_mut(width).zip(&filled) {
-            let fill = if n > 0 { cell[0] } else { 0 };
-            cell[n..].fill(fill);
+            let k = t.src - first[t.dst] as usize;
+            weight[t.dst * width + k] = t.weight;
         }
         Self {
             taps: width,
-            src_index,
+            first,
             weight,
         }
     }
@@ -271,7 +276,8 @@ impl AreaResizer {
     fn generic(&self, src: &[u8], dst: &mut [u8], x: &AxisTable, y: &[Tap]) {
         let sw = self.src_width;
         let dw = self.dst_width;
-        let mut row_f = vec![0f32; sw];
+        // The source row in f32, followed by `taps` zeros for the padding taps.
+        let mut row_f = vec![0f32; sw + x.taps];
         let mut buf = vec![0f32; dw];
         let mut sum = vec![0f32; dw];
         let mut buf_row = usize::MAX;
@@ -306,7 +312,9 @@ impl AreaResizer {
     }
 }
 
-/// Horizontal reduction of one source row: `buf[d] = Σ_k row[i_dk] · α_dk` in table order.
+/// Horizontal reduction of one source row: `buf[d] = Σ_k row[first_d + k] · α_dk`, summed
+/// from 0 in table order. `row` carries `taps` zeros after the pixels, read only by
+/// zero-weight padding taps.
 fn horizontal(row: &[f32], x: &AxisTable, buf: &mut [f32]) {
     match x.taps {
         1 => horizontal_fixed::<1>(row, x, buf),
@@ -318,14 +326,15 @@ fn horizontal(row: &[f32], x: &AxisTable, buf: &mut [f32]) {
         7 => horizontal_fixed::<7>(row, x, buf),
         8 => horizontal_fixed::<8>(row, x, buf),
         taps => {
-            let cells = x
-                .src_index
-                .chunks_exact(taps)
-                .zip(x.weight.chunks_exact(taps));
-            for (b, (idx, w)) in buf.iter_mut().zip(cells) {
+            for ((b, &f), w) in buf
+                .iter_mut()
+                .zip(&x.first)
+                .zip(x.weight.chunks_exact(taps))
+            {
+                let f = f as usize;
                 let mut acc = 0f32;
-                for (&i, &a) in idx.iter().zip(w) {
-                    acc += row[i as usize] * a;
+                for (&v, &a) in row[f..f + taps].iter().zip(w) {
+                    acc += v * a;
                 }
                 *b = acc;
             }
@@ -334,11 +343,12 @@ fn horizontal(row: &[f32], x: &AxisTable, buf: &mut [f32]) {
 }
 
 fn horizontal_fixed<const K: usize>(row: &[f32], x: &AxisTable, buf: &mut [f32]) {
-    let cells = x.src_index.chunks_exact(K).zip(x.weight.chunks_exact(K));
-    for (b, (idx, w)) in buf.iter_mut().zip(cells) {
+    for ((b, &f), w) in buf.iter_mut().zip(&x.first).zip(x.weight.chunks_exact(K)) {
+        let f = f as usize;
+        let win = &row[f..f + K];
         let mut acc = 0f32;
         for k in 0..K {
-            acc += row[idx[k] as usize] * w[k];
+            acc += win[k] * w[k];
         }
         *b = acc;
     }
