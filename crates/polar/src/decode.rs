@@ -178,6 +178,10 @@ fn oxford_form_to_scan(
     config: &DecodeConfig,
     range_resolution_m: f64,
 ) -> Result<PolarScan> {
+    let time_unit = layout.time_unit().ok_or_else(|| PolarError::InvalidInput {
+        what: path.display().to_string(),
+        reason: format!("layout {layout:?} has no per-azimuth metadata"),
+    })?;
     let found = gray.height;
     let padded_azimuths = AZIMUTHS.saturating_sub(found);
     if padded_azimuths > 0 {
@@ -228,9 +232,7 @@ fn oxford_form_to_scan(
         layout,
         meta: Some(AzimuthMeta {
             timestamps,
-            time_unit: layout
-                .time_unit()
-                .unwrap_or(crate::scan::TimeUnit::Nanoseconds),
+            time_unit,
             encoders,
             valid,
         }),
