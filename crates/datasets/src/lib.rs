@@ -54,6 +54,25 @@
 //! as versioned JSON recording their parameters; loading another version or other
 //! parameters is an error.
 //!
+//! # Example
+//!
+//! ```no_run
+//! use std::path::Path;
+//! use radarloc_datasets::{
+//!     MulranSequence, SelectionConfig, Sensor, TestRegions, TrainingTuples, TupleConfig,
+//! };
+//!
+//! # fn main() -> Result<(), radarloc_datasets::DatasetError> {
+//! let seq = MulranSequence::open(Path::new("/data/mulran/Sejong01"))?;
+//! let selection = seq.select(Sensor::Radar, &SelectionConfig::default())?;
+//! println!("{:?}", selection.counts);
+//! let (train, _test) = TestRegions::sejong().split(&selection.kept);
+//! let tuples = TrainingTuples::build(&train, TupleConfig::default())?;
+//! tuples.save(Path::new("/data/mulran/prepared/train.json"))?;
+//! # Ok(())
+//! # }
+//! ```
+//!
 //! # Errors
 //!
 //! Bad input never panics: every failure is a [`DatasetError`] naming the file (and line
