@@ -1,5 +1,6 @@
 //! Preprocessing throughput on the real MulRan fixture scan: PNG decode, both area
-//! downsamplings (384×128 and 120×40), and the whole chain, in scans/s.
+//! downsamplings (384×128 and 120×40), and the whole chain, in scans/s (one thread, and
+//! two scans at once on two threads).
 //!
 //! `cargo bench -p radarloc-polar --bench preprocess`
 
@@ -40,6 +41,24 @@ fn preprocess(c: &mut Criterion) {
     });
     group.bench_function("decode_and_both", |b| {
         b.iter(|| full(black_box(&path), &cfg, &big, &small))
+    });
+    group.finish();
+
+    // Two scans at a time on a two-thread pool, as `prepare` does (OpenCV's probe runs
+    // with cv2.setNumThreads(2)).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("thread pool");
+    let mut group = c.benchmark_group("preprocess_mulran_2_threads");
+    group.throughput(Throughput::Elements(2));
+    group.bench_function("decode_and_both", |b| {
+        b.iter(|| {
+            pool.join(
+                || full(black_box(&path), &cfg, &big, &small),
+                || full(black_box(&path), &cfg, &big, &small),
+            )
+        })
     });
     group.finish();
 }
