@@ -41,6 +41,39 @@
 //!   MulRan azimuth counter-clockwise, RobotCar clockwise).
 //! * PNG I/O: [`read_gray8_png`], [`write_gray_png_atomic`] (temp file + rename),
 //!   [`read_downsampled`] (size-checked).
+//!
+//! # Example
+//!
+//! ```
+//! use rand::SeedableRng;
+//! use radarloc_polar::*;
+//!
+//! # fn main() -> Result<()> {
+//! // A raw MulRan-sized scan (3360 range bins × 400 azimuths); normally
+//! // `decode_scan_file(path, None, &DecodeConfig::default())?.image`.
+//! let raw = PolarImage::filled(MULRAN_RANGE_BINS, AZIMUTHS, 10u8);
+//! let net = downsample_scan(&raw, NETWORK_SIZE)?; // 128 rows × 384 columns
+//! assert_eq!((net.height(), net.width()), (128, 384));
+//!
+//! let dir = tempfile::tempdir().map_err(|e| PolarError::Io { path: ".".into(), source: e })?;
+//! let path = dir.path().join("1567410201812840928.png");
+//! write_polar_png_atomic(&path, &net)?;
+//! let back = read_downsampled(&path, NETWORK_SIZE.width, NETWORK_SIZE.height)?;
+//!
+//! // Evaluation input, and a seeded training input.
+//! let eval = normalize(&back, &NormalizeConfig::default())?;
+//! let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+//! let (train, record) = train_transform(
+//!     &back,
+//!     &RadarAugmentConfig::default(),
+//!     &NormalizeConfig::default(),
+//!     &mut rng,
+//! )?;
+//! assert_eq!(train.data().len(), eval.data().len());
+//! assert!(record.roll.abs() <= 192);
+//! # Ok(())
+//! # }
+//! ```
 
 mod augment;
 mod cartesian;
