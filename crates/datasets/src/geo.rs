@@ -96,4 +96,19 @@ mod tests {
         let got = within_radius(&points, &[[0.0, 0.0]], 5.0).unwrap();
         assert_eq!(got, vec![vec![0, 1]]);
     }
+
+    /// Many readings at exactly the same place (a vehicle parked across revisits) must
+    /// not break the tree.
+    #[test]
+    fn many_identical_points() {
+        let mut points = vec![[345_000.5, 4_037_000.25]; 200];
+        points.push([345_100.0, 4_037_000.25]);
+        let got = within_radius(&points, &points[199..], 1.0).unwrap();
+        assert_eq!(got[0], (0..200).collect::<Vec<u32>>());
+        assert_eq!(got[1], vec![200]);
+        assert_eq!(
+            within_radius(&[], &points[..1], 5.0).unwrap(),
+            vec![Vec::<u32>::new()]
+        );
+    }
 }
