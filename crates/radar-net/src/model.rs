@@ -84,11 +84,19 @@ pub struct BatchNorm2d {
     running_var: Var,
     eps: f64,
     momentum: f64,
+    kernels: ConvKernels,
 }
 
 impl BatchNorm2d {
-    /// `weight`, `bias`, `running_mean`, `running_var` of length `c` under `vb`.
-    pub fn new(c: usize, eps: f64, momentum: f64, vb: &VarBuilder) -> Result<Self> {
+    /// `weight`, `bias`, `running_mean`, `running_var` of length `c` under `vb`;
+    /// `kernels` picks the fused op or stock candle ops.
+    pub fn new(
+        c: usize,
+        eps: f64,
+        momentum: f64,
+        kernels: ConvKernels,
+        vb: &VarBuilder,
+    ) -> Result<Self> {
         let weight = param(vb, &[c], "weight", init::Init::Const(1.0))?;
         let bias = param(vb, &[c], "bias", init::Init::Const(0.0))?;
         let rm = param(vb, &[c], "running_mean", init::Init::Const(0.0))?;
@@ -100,7 +108,64 @@ impl BatchNorm2d {
             running_var: Var::from_tensor(&rv)?,
             eps,
             momentum,
+            kernels,
         })
+    }
+
+    fn update_running(&self, mean: &Tensor, var: &Tensor, n: f64) -> candle_core::Result<()> {
+        let m = self.momentum;
+        let rm = ((self.running_mean.as_tensor() * (1.0 - m))? + (mean.detach() * m)?)?;
+        let rv =
+            ((self.running_var.as_tensor() * (1.0 - m))? + (var.detach() * (m * n / (n - 1.0)))?)?;
+        self.running_mean.set(&rm)?;
+        self.running_var.set(&rv)
+    }
+
+    /// Batch norm followed by a ReLU when `relu` (fused in the custom kernels).
+    pub fn forward_relu_t(
+        &self,
+        x: &Tensor,
+        train: bool,
+        relu: bool,
+    ) -> candle_core::Result<Tensor> {
+        let n = match x.dims() {
+            &[b, _, h, w] => (b * h * w) as f64,
+            d => candle_core::bail!("BatchNorm2d expects a (B, C, H, W) tensor, got {d:?}"),
+        };
+        if train && n < 2.0 {
+            candle_core::bail!(
+                "BatchNorm2d in train mode needs more than one value per channel, got {:?}",
+                x.shape()
+            )
+        }
+        match self.kernels {
+            ConvKernels::Custom => {
+                if train {
+                    let (y, mean, var) =
+                        kernels::batch_norm_train(x, &self.weight, &self.bias, self.eps, relu)?;
+                    self.update_running(&mean, &var, n)?;
+                    Ok(y)
+                } else {
+                    kernels::batch_norm_eval(
+                        x,
+                        &self.weight,
+                        &self.bias,
+                        self.running_mean.as_tensor(),
+                        self.running_var.as_tensor(),
+                        self.eps,
+                        relu,
+                    )
+                }
+            }
+            ConvKernels::Stock => {
+                let y = self.forward_stock(x, train, n)?;
+                if relu {
+                    y.relu()
+                } else {
+                    Ok(y)
+                }
+            }
+        }
     }
 
     /// Running mean (updated by every train-mode forward).
@@ -118,29 +183,15 @@ impl BatchNorm2d {
     }
 }
 
-impl ModuleT for BatchNorm2d {
-    fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
+impl BatchNorm2d {
+    fn forward_stock(&self, x: &Tensor, train: bool, n: f64) -> candle_core::Result<Tensor> {
         let gamma = Self::per_channel(&self.weight)?;
         let beta = Self::per_channel(&self.bias)?;
         if train {
-            let (b, _, h, w) = x.dims4()?;
-            let n = (b * h * w) as f64;
-            if n < 2.0 {
-                candle_core::bail!(
-                    "BatchNorm2d in train mode needs more than one value per channel, got {:?}",
-                    x.shape()
-                )
-            }
             let mean = x.mean_keepdim((0, 2, 3))?;
             let xc = x.broadcast_sub(&mean)?;
             let var = xc.sqr()?.mean_keepdim((0, 2, 3))?;
-            let m = self.momentum;
-            let rm = ((self.running_mean.as_tensor() * (1.0 - m))?
-                + (mean.flatten_all()?.detach() * m)?)?;
-            let rv = ((self.running_var.as_tensor() * (1.0 - m))?
-                + (var.flatten_all()?.detach() * (m * n / (n - 1.0)))?)?;
-            self.running_mean.set(&rm)?;
-            self.running_var.set(&rv)?;
+            self.update_running(&mean.flatten_all()?, &var.flatten_all()?, n)?;
             let inv = (var + self.eps)?.sqrt()?.recip()?;
             xc.broadcast_mul(&inv.broadcast_mul(&gamma)?)?
                 .broadcast_add(&beta)
@@ -151,6 +202,12 @@ impl ModuleT for BatchNorm2d {
             x.broadcast_mul(&Self::per_channel(&scale)?)?
                 .broadcast_add(&Self::per_channel(&shift)?)
         }
+    }
+}
+
+impl ModuleT for BatchNorm2d {
+    fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
+        self.forward_relu_t(x, train, false)
     }
 }
 
@@ -224,9 +281,9 @@ impl BasicBlock {
         let (eps, m, kn) = (cfg.bn_eps, cfg.bn_momentum, cfg.kernels);
         Ok(Self {
             conv1: CylConv2d::new(inplanes, planes, 3, stride, kn, &vb.pp("conv1").pp("1"))?,
-            bn1: BatchNorm2d::new(planes, eps, m, &vb.pp("bn1"))?,
+            bn1: BatchNorm2d::new(planes, eps, m, kn, &vb.pp("bn1"))?,
             conv2: CylConv2d::new(planes, planes, 3, 1, kn, &vb.pp("conv2").pp("1"))?,
-            bn2: BatchNorm2d::new(planes, eps, m, &vb.pp("bn2"))?,
+            bn2: BatchNorm2d::new(planes, eps, m, kn, &vb.pp("bn2"))?,
             ds_conv: CylConv2d::new(
                 inplanes,
                 planes,
@@ -235,7 +292,7 @@ impl BasicBlock {
                 kn,
                 &vb.pp("downsample").pp("0"),
             )?,
-            ds_bn: BatchNorm2d::new(planes, eps, m, &vb.pp("downsample").pp("1"))?,
+            ds_bn: BatchNorm2d::new(planes, eps, m, kn, &vb.pp("downsample").pp("1"))?,
             eca: match cfg.variant {
                 RadarLocVariant::Published => None,
                 RadarLocVariant::Paper => Some(Eca::new(planes, &vb.pp("eca"))?),
@@ -246,7 +303,9 @@ impl BasicBlock {
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
-        let y = self.conv1.forward(x)?.apply_t(&self.bn1, train)?.relu()?;
+        let y = self
+            .bn1
+            .forward_relu_t(&self.conv1.forward(x)?, train, true)?;
         let mut y = self.conv2.forward(&y)?.apply_t(&self.bn2, train)?;
         if let Some(eca) = &self.eca {
             y = eca.forward(&y)?;
@@ -329,7 +388,7 @@ impl RadarLoc {
             kn,
             &fe.pp("conv0").pp("1"),
         )?;
-        let bn0 = BatchNorm2d::new(c0, cfg.bn_eps, cfg.bn_momentum, &fe.pp("bn0"))?;
+        let bn0 = BatchNorm2d::new(c0, cfg.bn_eps, cfg.bn_momentum, kn, &fe.pp("bn0"))?;
         let mut blocks = Vec::with_capacity(4);
         let mut inplanes = c0;
         for (i, &planes) in cfg.planes.iter().enumerate() {
@@ -406,7 +465,9 @@ impl RadarLoc {
     /// Feature maps of every stage.
     pub fn stages_t(&self, x: &Tensor, train: bool) -> Result<Stages> {
         self.check_input(x)?;
-        let conv0 = self.conv0.forward(x)?.apply_t(&self.bn0, train)?.relu()?;
+        let conv0 = self
+            .bn0
+            .forward_relu_t(&self.conv0.forward(x)?, train, true)?;
         let b1 = self.blocks[0].forward_t(&conv0, train)?;
         let b2 = self.blocks[1].forward_t(&b1, train)?;
         let b3 = self.blocks[2].forward_t(&b2, train)?;

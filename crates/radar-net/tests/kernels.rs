@@ -32,7 +32,10 @@ struct Naive {
 impl Naive {
     fn out_hw(&self) -> (usize, usize) {
         let [_, _, h, w] = self.dims;
-        ((h + 2 * self.p - self.k) / self.s + 1, (w + 2 * self.p - self.k) / self.s + 1)
+        (
+            (h + 2 * self.p - self.k) / self.s + 1,
+            (w + 2 * self.p - self.k) / self.s + 1,
+        )
     }
     /// Calls `f(x_index, w_index, y_index)` for every multiply-add of the convolution.
     fn taps(&self, mut f: impl FnMut(usize, usize, usize)) {
@@ -65,7 +68,14 @@ impl Naive {
     }
 }
 
-fn check_conv(rng: &mut ChaCha8Rng, dims: [usize; 4], co: usize, k: usize, s: usize, dtype: DType) -> Result<()> {
+fn check_conv(
+    rng: &mut ChaCha8Rng,
+    dims: [usize; 4],
+    co: usize,
+    k: usize,
+    s: usize,
+    dtype: DType,
+) -> Result<()> {
     let p = k / 2;
     let tol = if dtype == DType::F64 { 1e-12 } else { 2e-6 };
     let x = Var::from_tensor(&randn(rng, &dims, dtype)?)?;
@@ -106,7 +116,10 @@ fn check_conv(rng: &mut ChaCha8Rng, dims: [usize; 4], co: usize, k: usize, s: us
         Ok(gs) => {
             let r1 = rel_to_max(dx, gs.get(x.as_tensor()).expect("stock dx"))?;
             let r2 = rel_to_max(dw, gs.get(w.as_tensor()).expect("stock dw"))?;
-            anyhow::ensure!(r1 <= tol && r2 <= tol, "{tag} bwd vs stock: {r1:.2e} {r2:.2e}");
+            anyhow::ensure!(
+                r1 <= tol && r2 <= tol,
+                "{tag} bwd vs stock: {r1:.2e} {r2:.2e}"
+            );
         }
         Err(e) => eprintln!("{tag}: stock candle backward fails ({e}), checked against loops only"),
     }
@@ -118,7 +131,13 @@ fn cyl_conv_matches_stock_and_loops() -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     for dtype in [DType::F32, DType::F64] {
         for &(k, s) in &[(1, 1), (1, 2), (3, 1), (3, 2), (5, 1), (5, 2)] {
-            for &dims in &[[1, 3, 7, 8], [2, 4, 8, 7], [3, 2, 9, 11], [1, 5, 6, 6], [2, 3, 5, 13]] {
+            for &dims in &[
+                [1, 3, 7, 8],
+                [2, 4, 8, 7],
+                [3, 2, 9, 11],
+                [1, 5, 6, 6],
+                [2, 3, 5, 13],
+            ] {
                 let co = rng.random_range(1..6);
                 check_conv(&mut rng, dims, co, k, s, dtype)?;
             }
@@ -134,7 +153,10 @@ fn cyl_conv_stride2_odd_size_where_stock_backward_fails() -> Result<()> {
     let x = Var::from_tensor(&randn(&mut rng, &[1, 2, 7, 8], DType::F32)?)?;
     let w = randn(&mut rng, &[3, 2, 3, 3], DType::F32)?;
     let stock_bwd = x.as_tensor().conv2d(&w, 1, 2, 1, 1)?.sum_all()?.backward();
-    eprintln!("stock candle conv2d backward, stride 2, 7x8: {:?}", stock_bwd.as_ref().err().map(|e| e.to_string()));
+    eprintln!(
+        "stock candle conv2d backward, stride 2, 7x8: {:?}",
+        stock_bwd.as_ref().err().map(|e| e.to_string())
+    );
     check_conv(&mut rng, [1, 2, 7, 8], 3, 3, 2, DType::F32)?;
     check_conv(&mut rng, [2, 2, 7, 8], 3, 3, 2, DType::F64)
 }
@@ -147,7 +169,10 @@ fn cyl_conv_is_equivariant_to_azimuth_roll() -> Result<()> {
     let w = randn(&mut rng, &[4, 3, 3, 3], DType::F64)?;
     let roll = |t: &Tensor, r: usize| -> Result<Tensor> {
         let w = t.dim(3)?;
-        Ok(Tensor::cat(&[t.narrow(3, w - r, r)?, t.narrow(3, 0, w - r)?], 3)?)
+        Ok(Tensor::cat(
+            &[t.narrow(3, w - r, r)?, t.narrow(3, 0, w - r)?],
+            3,
+        )?)
     };
     let y = kernels::cyl_conv2d(&x, &w, 2, 1)?;
     let y_rolled_in = kernels::cyl_conv2d(&roll(&x, 6)?, &w, 2, 1)?;
@@ -165,11 +190,15 @@ fn cyl_conv_rejects_bad_shapes() -> Result<()> {
     let w = Tensor::zeros((4, 3, 3, 3), DType::F32, &Device::Cpu)?;
     let e = kernels::cyl_conv2d(&x, &w, 0, 1).unwrap_err().to_string();
     anyhow::ensure!(e.contains("stride"), "{e}");
-    let e = kernels::cyl_conv2d(&x, &w.to_dtype(DType::F64)?, 1, 1).unwrap_err().to_string();
+    let e = kernels::cyl_conv2d(&x, &w.to_dtype(DType::F64)?, 1, 1)
+        .unwrap_err()
+        .to_string();
     anyhow::ensure!(e.contains("f32 and f64"), "{e}");
     let tiny = Tensor::zeros((1, 3, 1, 1), DType::F32, &Device::Cpu)?;
     let w5 = Tensor::zeros((4, 3, 5, 5), DType::F32, &Device::Cpu)?;
-    let e = kernels::cyl_conv2d(&tiny, &w5, 1, 2).unwrap_err().to_string();
+    let e = kernels::cyl_conv2d(&tiny, &w5, 1, 2)
+        .unwrap_err()
+        .to_string();
     anyhow::ensure!(e.contains("exceeds the input width"), "{e}");
     Ok(())
 }
@@ -179,7 +208,12 @@ fn tconv_matches_stock() -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     for dtype in [DType::F32, DType::F64] {
         let tol = if dtype == DType::F64 { 1e-12 } else { 2e-6 };
-        for &(dims, co, s) in &[([1, 3, 4, 5], 2, 2), ([3, 4, 3, 7], 5, 2), ([2, 2, 5, 3], 3, 3), ([1, 6, 1, 1], 4, 2)] {
+        for &(dims, co, s) in &[
+            ([1, 3, 4, 5], 2, 2),
+            ([3, 4, 3, 7], 5, 2),
+            ([2, 2, 5, 3], 3, 3),
+            ([1, 6, 1, 1], 4, 2),
+        ] {
             let x = Var::from_tensor(&randn(&mut rng, &dims, dtype)?)?;
             let w = Var::from_tensor(&randn(&mut rng, &[dims[1], co, s, s], dtype)?)?;
             let y = kernels::conv_transpose_k_eq_s(x.as_tensor(), w.as_tensor())?;
@@ -190,7 +224,10 @@ fn tconv_matches_stock() -> Result<()> {
             let tag = format!("tconv {dims:?} co={co} s={s} {dtype:?}");
             anyhow::ensure!(rel_to_max(&y, &ys)? <= tol, "{tag} fwd");
             for (name, v) in [("dx", &x), ("dw", &w)] {
-                let r = rel_to_max(gc.get(v.as_tensor()).expect("custom"), gs.get(v.as_tensor()).expect("stock"))?;
+                let r = rel_to_max(
+                    gc.get(v.as_tensor()).expect("custom"),
+                    gs.get(v.as_tensor()).expect("stock"),
+                )?;
                 anyhow::ensure!(r <= tol, "{tag} {name}: {r:.2e}");
             }
         }
@@ -211,5 +248,106 @@ fn standalone_backward_ops_match_autograd() -> Result<()> {
     let dw = kernels::cyl_conv2d_bwd_weight(x.as_tensor(), &g, &[5, 6, 3, 3], 1, 1)?;
     anyhow::ensure!(rel_to_max(&dx, grads.get(x.as_tensor()).expect("dx"))? < 1e-14);
     anyhow::ensure!(rel_to_max(&dw, grads.get(w.as_tensor()).expect("dw"))? < 1e-14);
+    Ok(())
+}
+
+/// Batch norm (+ ReLU) with stock candle ops, PyTorch semantics.
+fn bn_stock(
+    x: &Tensor,
+    g: &Tensor,
+    b: &Tensor,
+    rm: &Tensor,
+    rv: &Tensor,
+    train: bool,
+    relu: bool,
+) -> Result<Tensor> {
+    let pc = |t: &Tensor| t.reshape((1, (), 1, 1));
+    let (mean, var) = if train {
+        let mean = x.mean_keepdim((0, 2, 3))?;
+        let var = x.broadcast_sub(&mean)?.sqr()?.mean_keepdim((0, 2, 3))?;
+        (mean, var)
+    } else {
+        (pc(rm)?, pc(rv)?)
+    };
+    let y = x
+        .broadcast_sub(&mean)?
+        .broadcast_div(&(var + 1e-5)?.sqrt()?)?
+        .broadcast_mul(&pc(g)?)?
+        .broadcast_add(&pc(b)?)?;
+    Ok(if relu { y.relu()? } else { y })
+}
+
+#[test]
+fn batch_norm_matches_stock_forward_and_backward() -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    for dtype in [DType::F32, DType::F64] {
+        let tol = if dtype == DType::F64 { 1e-12 } else { 1e-5 };
+        for &dims in &[[1usize, 3, 5, 7], [4, 6, 3, 4], [2, 2, 8, 9]] {
+            for (train, relu) in [(true, true), (true, false), (false, true), (false, false)] {
+                let c = dims[1];
+                let x = Var::from_tensor(&randn(&mut rng, &dims, dtype)?.affine(2.0, 0.5)?)?;
+                let g = Var::from_tensor(&(randn(&mut rng, &[c], dtype)? + 1.5)?)?;
+                let b = Var::from_tensor(&randn(&mut rng, &[c], dtype)?)?;
+                let rm = randn(&mut rng, &[c], dtype)?;
+                let rv = (randn(&mut rng, &[c], dtype)? + 1.5)?;
+                let y = if train {
+                    let (y, mean, var) = kernels::batch_norm_train(
+                        x.as_tensor(),
+                        g.as_tensor(),
+                        b.as_tensor(),
+                        1e-5,
+                        relu,
+                    )?;
+                    let want_mean = x.as_tensor().mean((0, 2, 3))?;
+                    let want_var = x
+                        .as_tensor()
+                        .broadcast_sub(&want_mean.reshape((1, c, 1, 1))?)?
+                        .sqr()?
+                        .mean((0, 2, 3))?;
+                    anyhow::ensure!(
+                        rel_to_max(&mean, &want_mean)? <= tol
+                            && rel_to_max(&var, &want_var)? <= tol,
+                        "stats"
+                    );
+                    y
+                } else {
+                    kernels::batch_norm_eval(
+                        x.as_tensor(),
+                        g.as_tensor(),
+                        b.as_tensor(),
+                        &rm,
+                        &rv,
+                        1e-5,
+                        relu,
+                    )?
+                };
+                let ys = bn_stock(
+                    x.as_tensor(),
+                    g.as_tensor(),
+                    b.as_tensor(),
+                    &rm,
+                    &rv,
+                    train,
+                    relu,
+                )?;
+                let tag = format!("bn {dims:?} train={train} relu={relu} {dtype:?}");
+                anyhow::ensure!(
+                    rel_to_max(&y, &ys)? <= tol,
+                    "{tag} fwd {:.2e}",
+                    rel_to_max(&y, &ys)?
+                );
+                let up = randn(&mut rng, &dims, dtype)?;
+                let gc = (&y * &up)?.sum_all()?.backward()?;
+                let gs = (&ys * &up)?.sum_all()?.backward()?;
+                for (name, v) in [("dx", &x), ("dgamma", &g), ("dbeta", &b)] {
+                    let r = rel_to_max(
+                        gc.get(v.as_tensor()).expect("custom"),
+                        gs.get(v.as_tensor()).expect("stock"),
+                    )?;
+                    anyhow::ensure!(r <= tol, "{tag} {name}: {r:.2e}");
+                }
+            }
+        }
+    }
     Ok(())
 }

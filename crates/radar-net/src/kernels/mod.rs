@@ -1,8 +1,10 @@
 //! Hand-written CPU kernels, exposed as candle custom ops with their own backward passes.
 
+mod bn;
 mod conv;
 mod gemm_util;
 mod tconv;
 
+pub use bn::{batch_norm_eval, batch_norm_train};
 pub use conv::{cyl_conv2d, cyl_conv2d_bwd_input, cyl_conv2d_bwd_weight, CylConvGeom};
 pub use tconv::{conv_transpose_k_eq_s, TConvGeom};

@@ -1,0 +1,78 @@
+//! Runs batch-16 RadarLoc training steps (train-mode forward + loss + backward) or eval
+//! forwards and prints the wall time of each and the process's peak resident memory.
+//!
+//! `cargo run --release -p radarloc-radar-net --example train_step -- [train|eval] [steps] [batch] [custom|stock]`
+
+use anyhow::{Context, Result};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use radarloc_radar_net::{ConvKernels, RadarLoc, RadarLocConfig};
+use std::time::Instant;
+
+fn pair_loss(d: &Tensor) -> Result<Tensor> {
+    let dist = |i: usize, j: usize| -> Result<Tensor> {
+        Ok((d.get(i)? - d.get(j)?)?.sqr()?.sum_all()?.sqrt()?)
+    };
+    let mut loss = dist(0, 1)?;
+    for k in 1..d.dim(0)? / 2 {
+        loss = (loss + dist(2 * k, 2 * k + 1)?)?;
+    }
+    Ok((loss - dist(0, 2)?)?)
+}
+
+/// Peak resident set size (VmHWM) of this process in MiB, from /proc/self/status.
+fn peak_rss_mib() -> Result<f64> {
+    let s = std::fs::read_to_string("/proc/self/status")?;
+    let line = s
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .context("no VmHWM in /proc/self/status")?;
+    let kib: f64 = line
+        .split_whitespace()
+        .nth(1)
+        .context("VmHWM value")?
+        .parse()?;
+    Ok(kib / 1024.0)
+}
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let mode = args.get(1).map(String::as_str).unwrap_or("train");
+    let steps: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(5);
+    let batch: usize = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(16);
+    let kernels = match args.get(4).map(String::as_str) {
+        Some("stock") => ConvKernels::Stock,
+        _ => ConvKernels::Custom,
+    };
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let net = RadarLoc::new(
+        &RadarLocConfig {
+            kernels,
+            ..Default::default()
+        },
+        vb,
+    )?;
+    let x = Tensor::randn(0f32, 1f32, (batch, 1, 128, 384), &Device::Cpu)?;
+    let base = peak_rss_mib()?;
+    let mut times = Vec::new();
+    for _ in 0..steps {
+        let t = Instant::now();
+        if mode == "eval" {
+            std::hint::black_box(net.forward_t(&x, false)?);
+        } else {
+            let loss = pair_loss(&net.forward_t(&x, true)?)?;
+            std::hint::black_box(loss.backward()?);
+        }
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
+    println!("{mode} batch {batch} {kernels:?}: times ms {times:.1?}, median {median:.1} ms");
+    println!(
+        "peak RSS {:.0} MiB (after building the network and input: {base:.0} MiB)",
+        peak_rss_mib()?
+    );
+    Ok(())
+}

@@ -1,0 +1,415 @@
+//! Fused 2-D batch normalisation (+ optional ReLU) for `(B, C, H, W)` tensors: one op
+//! for the per-channel statistics, one for normalise + affine + ReLU, and a hand-written
+//! backward (two passes) instead of the ~15 stock candle ops and their backward graph.
+//! Accumulation is in f64; planes `(b, c)` are processed in parallel.
+
+use super::conv::slice;
+use candle_core::backend::BackendStorage;
+use candle_core::{
+    bail, CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
+};
+use rayon::prelude::*;
+
+fn dims4(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
+    match l.dims() {
+        &[b, c, h, w] => Ok((b, c, h * w)),
+        d => bail!("{op}: expected a (B, C, H, W) tensor, got {d:?}"),
+    }
+}
+
+/// Per-channel sums `(Σ f(plane values))` over all planes of a channel.
+fn channel_sums<T: WithDType>(
+    x: &[T],
+    c: usize,
+    hw: usize,
+    f: impl Fn(usize, &[T]) -> f64 + Sync,
+) -> Vec<f64> {
+    let per_plane: Vec<f64> = x
+        .par_chunks(hw)
+        .enumerate()
+        .map(|(i, p)| f(i % c, p))
+        .collect();
+    let mut out = vec![0.0; c];
+    for (i, v) in per_plane.iter().enumerate() {
+        out[i % c] += v;
+    }
+    out
+}
+
+/// `(x) -> (2, C)`: batch mean and biased variance per channel (two-pass, f64).
+struct ChannelStats;
+
+impl CustomOp1 for ChannelStats {
+    fn name(&self) -> &'static str {
+        "bn-channel-stats"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, c, hw) = dims4(l, self.name())?;
+        let n = (b * hw) as f64;
+        fn run<T: WithDType>(x: &[T], c: usize, hw: usize, n: f64) -> Vec<T> {
+            let mean: Vec<f64> = channel_sums(x, c, hw, |_, p| p.iter().map(|v| v.to_f64()).sum())
+                .iter()
+                .map(|s| s / n)
+                .collect();
+            let var = channel_sums(x, c, hw, |ch, p| {
+                let m = mean[ch];
+                p.iter().map(|v| (v.to_f64() - m).powi(2)).sum()
+            });
+            mean.iter()
+                .chain(var.iter().map(|v| v / n).collect::<Vec<_>>().iter())
+                .map(|&v| T::from_f64(v))
+                .collect()
+        }
+        let out = match s {
+            CpuStorage::F32(_) => CpuStorage::F32(run(slice::<f32>(s, l, self.name())?, c, hw, n)),
+            CpuStorage::F64(_) => CpuStorage::F64(run(slice::<f64>(s, l, self.name())?, c, hw, n)),
+            o => bail!("{}: unsupported dtype {:?}", self.name(), o.dtype()),
+        };
+        Ok((out, Shape::from((2, c))))
+    }
+}
+
+/// `(x, gamma, beta) -> relu?(gamma · (x − mean) · invstd + beta)`.
+#[derive(Clone)]
+struct BnApply {
+    mean: Vec<f64>,
+    invstd: Vec<f64>,
+    relu: bool,
+    /// `mean`/`invstd` are the batch statistics of `x` (train mode): the backward then
+    /// flows through them too.
+    batch_stats: bool,
+}
+
+fn apply_plane<T: WithDType>(x: &[T], y: &mut [T], scale: f64, shift: f64, relu: bool) {
+    let (s, t) = (T::from_f64(scale), T::from_f64(shift));
+    let zero = T::from_f64(0.0);
+    if relu {
+        for (o, &v) in y.iter_mut().zip(x) {
+            let r = v * s + t;
+            *o = if r > zero { r } else { zero };
+        }
+    } else {
+        for (o, &v) in y.iter_mut().zip(x) {
+            *o = v * s + t;
+        }
+    }
+}
+
+impl BnApply {
+    fn fwd<T: WithDType>(&self, x: &[T], gamma: &[T], beta: &[T], c: usize, hw: usize) -> Vec<T> {
+        let scale: Vec<f64> = (0..c).map(|i| gamma[i].to_f64() * self.invstd[i]).collect();
+        let shift: Vec<f64> = (0..c)
+            .map(|i| beta[i].to_f64() - self.mean[i] * scale[i])
+            .collect();
+        let mut y = vec![T::from_f64(0.0); x.len()];
+        y.par_chunks_mut(hw)
+            .zip(x.par_chunks(hw))
+            .enumerate()
+            .for_each(|(i, (yp, xp))| {
+                apply_plane(xp, yp, scale[i % c], shift[i % c], self.relu);
+            });
+        y
+    }
+}
+
+impl CustomOp3 for BnApply {
+    fn name(&self) -> &'static str {
+        "bn-apply"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (_, c, hw) = dims4(l1, self.name())?;
+        if l2.dims() != [c] || l3.dims() != [c] || self.mean.len() != c || self.invstd.len() != c {
+            bail!(
+                "{}: {c} channels but gamma {:?}, beta {:?}",
+                self.name(),
+                l2.dims(),
+                l3.dims()
+            )
+        }
+        let n = self.name();
+        let out = match (s1, s2, s3) {
+            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                CpuStorage::F32(self.fwd(
+                    slice::<f32>(s1, l1, n)?,
+                    slice(s2, l2, n)?,
+                    slice(s3, l3, n)?,
+                    c,
+                    hw,
+                ))
+            }
+            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
+                CpuStorage::F64(self.fwd(
+                    slice::<f64>(s1, l1, n)?,
+                    slice(s2, l2, n)?,
+                    slice(s3, l3, n)?,
+                    c,
+                    hw,
+                ))
+            }
+            _ => bail!("{n}: x, gamma and beta must all be f32 or all f64"),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        beta: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        // [Σ dy', Σ dy'·xhat] per channel, dy' = dy masked by the ReLU
+        let sums = x.apply_op3_no_bwd(
+            res,
+            &grad,
+            &BnBwd {
+                op: self.clone(),
+                stage: BwdStage::Sums,
+            },
+        )?;
+        let dbeta = sums.get(0)?;
+        let dgamma = sums.get(1)?;
+        let dx = if x.track_op() {
+            let g = gamma.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+            let s = sums.to_dtype(DType::F64)?.to_vec2::<f64>()?;
+            let (Some(sdy), Some(sdyx)) = (s.first(), s.get(1)) else {
+                bail!("bn-apply bwd: bad sums shape")
+            };
+            let stage = BwdStage::Input {
+                gamma: g,
+                sum_dy: sdy.clone(),
+                sum_dy_xhat: sdyx.clone(),
+            };
+            Some(x.apply_op3_no_bwd(
+                res,
+                &grad,
+                &BnBwd {
+                    op: self.clone(),
+                    stage,
+                },
+            )?)
+        } else {
+            None
+        };
+        Ok((
+            dx,
+            gamma.track_op().then_some(dgamma),
+            beta.track_op().then_some(dbeta),
+        ))
+    }
+}
+
+#[derive(Clone)]
+enum BwdStage {
+    Sums,
+    Input {
+        gamma: Vec<f64>,
+        sum_dy: Vec<f64>,
+        sum_dy_xhat: Vec<f64>,
+    },
+}
+
+/// `(x, y, dy) -> sums (2, C)` or `dx`, per [`BwdStage`].
+struct BnBwd {
+    op: BnApply,
+    stage: BwdStage,
+}
+
+impl BnBwd {
+    fn run<T: WithDType>(
+        &self,
+        x: &[T],
+        y: &[T],
+        dy: &[T],
+        b: usize,
+        c: usize,
+        hw: usize,
+    ) -> Vec<T> {
+        let zero = T::from_f64(0.0);
+        let relu = self.op.relu;
+        let masked = move |yv: T, g: T| if relu && yv <= zero { 0.0 } else { g.to_f64() };
+        let planes = || {
+            x.par_chunks(hw)
+                .zip(y.par_chunks(hw))
+                .zip(dy.par_chunks(hw))
+                .enumerate()
+        };
+        match &self.stage {
+            BwdStage::Sums => {
+                let per: Vec<(f64, f64)> = planes()
+                    .map(|(i, ((xp, yp), gp))| {
+                        let (m, is) = (self.op.mean[i % c], self.op.invstd[i % c]);
+                        let mut s0 = 0.0;
+                        let mut s1 = 0.0;
+                        for ((&xv, &yv), &g) in xp.iter().zip(yp).zip(gp) {
+                            let d = masked(yv, g);
+                            s0 += d;
+                            s1 += d * (xv.to_f64() - m) * is;
+                        }
+                        (s0, s1)
+                    })
+                    .collect();
+                let mut out = vec![0.0; 2 * c];
+                for (i, (s0, s1)) in per.iter().enumerate() {
+                    out[i % c] += s0;
+                    out[c + i % c] += s1;
+                }
+                out.into_iter().map(T::from_f64).collect()
+            }
+            BwdStage::Input {
+                gamma,
+                sum_dy,
+                sum_dy_xhat,
+            } => {
+                let n = (b * hw) as f64;
+                let mut dx = vec![zero; x.len()];
+                dx.par_chunks_mut(hw)
+                    .zip(planes())
+                    .for_each(|(dxp, (i, ((xp, yp), gp)))| {
+                        let ch = i % c;
+                        let (m, is) = (self.op.mean[ch], self.op.invstd[ch]);
+                        let k = gamma[ch] * is;
+                        if self.op.batch_stats {
+                            let (mdy, mdyx) = (sum_dy[ch] / n, sum_dy_xhat[ch] / n);
+                            for (o, ((&xv, &yv), &g)) in
+                                dxp.iter_mut().zip(xp.iter().zip(yp).zip(gp))
+                            {
+                                let xhat = (xv.to_f64() - m) * is;
+                                *o = T::from_f64(k * (masked(yv, g) - mdy - xhat * mdyx));
+                            }
+                        } else {
+                            for (o, (&yv, &g)) in dxp.iter_mut().zip(yp.iter().zip(gp)) {
+                                *o = T::from_f64(k * masked(yv, g));
+                            }
+                        }
+                    });
+                dx
+            }
+        }
+    }
+}
+
+impl CustomOp3 for BnBwd {
+    fn name(&self) -> &'static str {
+        "bn-apply-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (b, c, hw) = dims4(l1, self.name())?;
+        if l2.shape() != l1.shape() || l3.shape() != l1.shape() {
+            bail!(
+                "{}: x {:?}, y {:?}, dy {:?} differ",
+                self.name(),
+                l1.shape(),
+                l2.shape(),
+                l3.shape()
+            )
+        }
+        let n = self.name();
+        let out = match (s1, s2, s3) {
+            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                CpuStorage::F32(self.run(
+                    slice::<f32>(s1, l1, n)?,
+                    slice(s2, l2, n)?,
+                    slice(s3, l3, n)?,
+                    b,
+                    c,
+                    hw,
+                ))
+            }
+            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
+                CpuStorage::F64(self.run(
+                    slice::<f64>(s1, l1, n)?,
+                    slice(s2, l2, n)?,
+                    slice(s3, l3, n)?,
+                    b,
+                    c,
+                    hw,
+                ))
+            }
+            _ => bail!("{n}: operands must all be f32 or all f64"),
+        };
+        let shape = match self.stage {
+            BwdStage::Sums => Shape::from((2, c)),
+            BwdStage::Input { .. } => l1.shape().clone(),
+        };
+        Ok((out, shape))
+    }
+}
+
+/// Train-mode batch norm (+ ReLU when `relu`): returns `(y, batch_mean, batch_var)`, the
+/// variance biased (divided by B·H·W), both `(C,)` and detached. Differentiable in `x`,
+/// `gamma`, `beta` (through the batch statistics, as PyTorch).
+pub fn batch_norm_train(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    eps: f64,
+    relu: bool,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    let x = x.contiguous()?;
+    let stats = x.apply_op1_no_bwd(&ChannelStats)?;
+    let s = stats.to_dtype(DType::F64)?.to_vec2::<f64>()?;
+    let (Some(mean), Some(var)) = (s.first(), s.get(1)) else {
+        bail!("batch_norm_train: bad statistics shape")
+    };
+    let invstd = var.iter().map(|v| 1.0 / (v + eps).sqrt()).collect();
+    let op = BnApply {
+        mean: mean.clone(),
+        invstd,
+        relu,
+        batch_stats: true,
+    };
+    let y = x.apply_op3(gamma, beta, op)?;
+    Ok((y, stats.get(0)?, stats.get(1)?))
+}
+
+/// Eval-mode batch norm (+ ReLU) with the given running statistics (treated as
+/// constants). Differentiable in `x`, `gamma`, `beta`.
+pub fn batch_norm_eval(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    running_mean: &Tensor,
+    running_var: &Tensor,
+    eps: f64,
+    relu: bool,
+) -> Result<Tensor> {
+    let mean = running_mean.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+    let invstd = running_var
+        .to_dtype(DType::F64)?
+        .to_vec1::<f64>()?
+        .iter()
+        .map(|v| 1.0 / (v + eps).sqrt())
+        .collect();
+    x.contiguous()?.apply_op3(
+        gamma,
+        beta,
+        BnApply {
+            mean,
+            invstd,
+            relu,
+            batch_stats: false,
+        },
+    )
+}
