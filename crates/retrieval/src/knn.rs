@@ -2,7 +2,7 @@
 //!
 //! [`DescriptorIndex::search`] computes approximate squared distances for a block of queries
 //! against a block of map rows as `‖q‖² + ‖m‖² − 2 q·m` with one GEMM (the `gemm` crate),
-//! keeps a few more than `k` candidates per query with a bounded heap, then re-ranks the
+//! keeps a few more than `k` candidates per query (a threshold buffer), then re-ranks the
 //! candidates by the exact squared distance `Σ (q_i − m_i)²` accumulated in f64 — the very
 //! function [`brute_force_knn`] uses. A rigorous bound on the f32 rounding error of the
 //! GEMM form decides whether the candidate list provably holds the true top `k`; when it
@@ -16,7 +16,6 @@
 //! Query blocks run in parallel on the rayon pool; each GEMM is single-threaded.
 
 use std::cmp::Ordering;
-use std::collections::BinaryHeap;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -284,9 +283,7 @@ impl DescriptorIndex {
             .chunks_exact(dim)
             .map(|r| r.iter().map(|v| v * v).sum())
             .collect();
-        let mut heaps: Vec<BinaryHeap<Candidate>> = (0..nq)
-            .map(|_| BinaryHeap::with_capacity(capacity + 1))
-            .collect();
+        let mut tops: Vec<TopCandidates> = (0..nq).map(|_| TopCandidates::new(capacity)).collect();
         let mb = self.config.map_block.min(self.map.len());
         let mut dots = vec![0f32; nq * mb];
 
@@ -295,33 +292,17 @@ impl DescriptorIndex {
             let first = block_index * mb;
             let dots = &mut dots[..nq * nm];
             neg2_dot_products(block, map_block, dim, nq, nm, dots);
-            for (qi, heap) in heaps.iter_mut().enumerate() {
-                let row = &dots[qi * nm..(qi + 1) * nm];
-                let qn = q_norms[qi];
-                let map_norms = &self.squared_norms[first..first + nm];
-                for (j, (&d, &mn)) in row.iter().zip(map_norms).enumerate() {
-                    let approx = qn + mn + d;
-                    if heap.len() < capacity {
-                        heap.push(Candidate {
-                            approx,
-                            index: first + j,
-                        });
-                    } else if heap.peek().is_some_and(|worst| approx < worst.approx) {
-                        heap.pop();
-                        heap.push(Candidate {
-                            approx,
-                            index: first + j,
-                        });
-                    }
-                }
+            let map_norms = &self.squared_norms[first..first + nm];
+            for (qi, top) in tops.iter_mut().enumerate() {
+                top.push_row(q_norms[qi], map_norms, &dots[qi * nm..(qi + 1) * nm], first);
             }
         }
 
         let mut indices = Vec::with_capacity(nq * k);
         let mut distances = Vec::with_capacity(nq * k);
-        for (qi, heap) in heaps.into_iter().enumerate() {
+        for (qi, top) in tops.into_iter().enumerate() {
             let query = &block[qi * dim..(qi + 1) * dim];
-            let mut candidates = heap.into_sorted_vec(); // ascending approx
+            let mut candidates = top.into_sorted(); // ascending approx
             let exact_needed = candidates.len() < self.map.len() && {
                 // Rounding-error bound of the GEMM form relative to the exact distance
                 // (dot products and norms: γ_d (‖q‖ + ‖m‖)², plus the three f32 adds),
@@ -329,8 +310,8 @@ impl DescriptorIndex {
                 let q_norm = f64::from(q_norms[qi]).sqrt();
                 let unit = f64::from(f32::EPSILON) / 2.0;
                 let bound = 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2);
-                let kth = f64::from(candidates[k - 1].approx);
-                let last = f64::from(candidates[candidates.len() - 1].approx);
+                let kth = f64::from(candidates[k - 1].0);
+                let last = f64::from(candidates[candidates.len() - 1].0);
                 // Any true top-k neighbour has approx <= kth + 2 * bound; if the list does
                 // not reach beyond that, a neighbour may have been cut: scan exactly.
                 last <= kth + 2.0 * bound
@@ -340,12 +321,7 @@ impl DescriptorIndex {
             } else {
                 let mut exact: Vec<(f64, usize)> = candidates
                     .drain(..)
-                    .map(|c| {
-                        (
-                            exact_squared_distance(query, self.map.row(c.index)),
-                            c.index,
-                        )
-                    })
+                    .map(|(_, i)| (exact_squared_distance(query, self.map.row(i)), i))
                     .collect();
                 exact.sort_by(cmp_neighbour);
                 exact.truncate(k);
@@ -401,15 +377,23 @@ fn check_dims(map: &Descriptors, queries: &Descriptors, k: usize) -> Result<usiz
     Ok(map.dim())
 }
 
-/// Σ (a_i − b_i)² accumulated in f64: the distance both searches rank by.
+/// Σ (a_i − b_i)² accumulated in f64 (8 interleaved partial sums, then a fixed-order
+/// reduction): the distance both searches rank by.
 fn exact_squared_distance(a: &[f32], b: &[f32]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(&x, &y)| {
-            let d = f64::from(x) - f64::from(y);
-            d * d
-        })
-        .sum()
+    let mut acc = [0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            let d = f64::from(x[l]) - f64::from(y[l]);
+            acc[l] += d * d;
+        }
+    }
+    for (l, (&x, &y)) in ra.iter().zip(rb).enumerate() {
+        let d = f64::from(x) - f64::from(y);
+        acc[l] += d * d;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }
 
 fn exact_top_k(map: &Descriptors, query: &[f32], k: usize) -> Vec<(f64, usize)> {
@@ -471,31 +455,82 @@ fn neg2_dot_products(
     }
 }
 
-/// A candidate in the per-query bounded max-heap (worst = largest approximate distance
-/// on top; ties broken by index so the heap order is total).
-#[derive(Debug, Clone, Copy)]
-struct Candidate {
-    approx: f32,
-    index: usize,
+/// The `capacity` smallest approximate distances of one query seen so far. Values below
+/// the running threshold are appended; when the buffer reaches four times the capacity it
+/// is cut back to the capacity with a selection, which lowers the threshold. Amortised
+/// O(1) per map row with a branch-light inner loop.
+#[derive(Debug)]
+struct TopCandidates {
+    buf: Vec<(f32, usize)>,
+    threshold: f32,
+    capacity: usize,
 }
 
-impl PartialEq for Candidate {
-    fn eq(&self, other: &Self) -> bool {
-        self.cmp(other) == Ordering::Equal
+impl TopCandidates {
+    fn new(capacity: usize) -> Self {
+        Self {
+            buf: Vec::with_capacity(4 * capacity + 1),
+            threshold: f32::INFINITY,
+            capacity,
+        }
+    }
+
+    /// Offers one block row: `approx_j = q_norm + map_norms[j] + neg2_dots[j]`. The row is
+    /// scanned in chunks of 16 whose minimum (computed lane-wise, so it vectorises) is
+    /// compared with the threshold first; most chunks are skipped without a branch per item.
+    fn push_row(&mut self, q_norm: f32, map_norms: &[f32], neg2_dots: &[f32], first: usize) {
+        const LANES: usize = 16;
+        let (norm_chunks, dot_chunks) =
+            (map_norms.chunks_exact(LANES), neg2_dots.chunks_exact(LANES));
+        let tail_start = map_norms.len() - norm_chunks.remainder().len();
+        for (c, (mn, d)) in norm_chunks.zip(dot_chunks).enumerate() {
+            let mut approx = [0f32; LANES];
+            for l in 0..LANES {
+                approx[l] = q_norm + mn[l] + d[l];
+            }
+            let mut low = [f32::INFINITY; LANES];
+            for l in 0..LANES {
+                low[l] = low[l].min(approx[l]);
+            }
+            if low.iter().fold(f32::INFINITY, |a, &b| a.min(b)) < self.threshold {
+                for (l, &a) in approx.iter().enumerate() {
+                    self.offer(a, first + c * LANES + l);
+                }
+            }
+        }
+        for j in tail_start..map_norms.len() {
+            self.offer(q_norm + map_norms[j] + neg2_dots[j], first + j);
+        }
+    }
+
+    #[inline]
+    fn offer(&mut self, approx: f32, index: usize) {
+        if approx < self.threshold {
+            self.buf.push((approx, index));
+            if self.buf.len() >= 4 * self.capacity {
+                self.compact();
+            }
+        }
+    }
+
+    fn compact(&mut self) {
+        if self.buf.len() > self.capacity {
+            self.buf
+                .select_nth_unstable_by(self.capacity - 1, cmp_candidate);
+            self.buf.truncate(self.capacity);
+            self.threshold = self.buf[self.capacity - 1].0;
+        }
+    }
+
+    fn into_sorted(mut self) -> Vec<(f32, usize)> {
+        self.compact();
+        self.buf.sort_unstable_by(cmp_candidate);
+        self.buf
     }
 }
-impl Eq for Candidate {}
-impl PartialOrd for Candidate {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
-    }
-}
-impl Ord for Candidate {
-    fn cmp(&self, other: &Self) -> Ordering {
-        self.approx
-            .total_cmp(&other.approx)
-            .then(self.index.cmp(&other.index))
-    }
+
+fn cmp_candidate(a: &(f32, usize), b: &(f32, usize)) -> Ordering {
+    a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
 }
 
 #[cfg(test)]
