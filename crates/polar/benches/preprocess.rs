@@ -9,13 +9,22 @@ use std::path::{Path, PathBuf};
 
 use criterion::{criterion_group, Criterion, Throughput};
 use radarloc_polar::{
-    decode_mulran_polar, AreaResizer, DecodeConfig, NETWORK_SIZE, SCAN_CONTEXT_SIZE,
+    decode_mulran_polar, decode_robotcar, AreaResizer, DecodeConfig, NETWORK_SIZE,
+    SCAN_CONTEXT_SIZE,
 };
 
 fn scan_path() -> PathBuf {
     PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../../shared/fixtures/real/mulran/KAIST03/polar/1567410201812840928.png"
+    ))
+}
+
+fn robotcar_path() -> PathBuf {
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/fixtures/real/robotcar/2019-01-10-14-36-48-radar-oxford-10k-partial/\
+         radar/1547131046353776.png"
     ))
 }
 
@@ -41,6 +50,28 @@ fn preprocess(c: &mut Criterion) {
     });
     group.bench_function("decode_and_both", |b| {
         b.iter(|| full(black_box(&path), &cfg, &big, &small))
+    });
+    group.finish();
+
+    // RobotCar: decode includes dropping the metadata columns and transposing 400 × 3768.
+    let rc_path = robotcar_path();
+    let rc = decode_robotcar(&rc_path, &cfg).expect("fixture scan decodes");
+    let (rw, rh) = (rc.image.width(), rc.image.height());
+    let rc_big = AreaResizer::new(rw, rh, NETWORK_SIZE.width, NETWORK_SIZE.height).expect("plan");
+    let rc_small =
+        AreaResizer::new(rw, rh, SCAN_CONTEXT_SIZE.width, SCAN_CONTEXT_SIZE.height).expect("plan");
+    let mut group = c.benchmark_group("preprocess_robotcar");
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("decode", |b| {
+        b.iter(|| decode_robotcar(black_box(&rc_path), &cfg).expect("decode"))
+    });
+    group.bench_function("decode_and_both", |b| {
+        b.iter(|| {
+            let scan = decode_robotcar(black_box(&rc_path), &cfg).expect("decode");
+            let a = rc_big.resize(&scan.image).expect("resize");
+            let b = rc_small.resize(&scan.image).expect("resize");
+            a.data().len() + b.data().len()
+        })
     });
     group.finish();
 
@@ -85,12 +116,14 @@ criterion_group! {
 }
 
 fn main() {
-    if !scan_path().is_file() {
-        eprintln!(
-            "SKIP preprocess bench: fixture scan {} is absent",
-            scan_path().display()
-        );
-        return;
+    for path in [scan_path(), robotcar_path()] {
+        if !path.is_file() {
+            eprintln!(
+                "SKIP preprocess bench: fixture scan {} is absent",
+                path.display()
+            );
+            return;
+        }
     }
     benches();
     config().configure_from_args().final_summary();

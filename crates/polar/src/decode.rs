@@ -242,23 +242,68 @@ fn oxford_form_to_scan(
 }
 
 /// `out[r * A + a] = rows[a][11 + r]`: azimuth-major rows to the range × azimuth layout,
-/// in blocks of azimuths so that reads stay in a few cache lines per row.
+/// through 16 × 16 tiles held in fixed-size arrays (few bounds checks, cache-friendly).
 fn transpose_bins(rows: &[&[u8]], range_bins: usize) -> Vec<u8> {
-    const BLOCK: usize = 16;
+    const T: usize = 16;
     let azimuths = rows.len();
     let mut out = vec![0u8; range_bins * azimuths];
-    for (block_index, block) in rows.chunks(BLOCK).enumerate() {
-        let a0 = block_index * BLOCK;
-        let bins: Vec<&[u8]> = block
-            .iter()
-            .map(|row| &row[METADATA_COLUMNS..METADATA_COLUMNS + range_bins])
-            .collect();
-        for (r, out_row) in out.chunks_exact_mut(azimuths).enumerate() {
-            let dst = &mut out_row[a0..a0 + bins.len()];
-            for (d, src) in dst.iter_mut().zip(&bins) {
+    let bins: Vec<&[u8]> = rows
+        .iter()
+        .map(|row| &row[METADATA_COLUMNS..METADATA_COLUMNS + range_bins])
+        .collect();
+    for (tile_a, tile_rows) in bins.chunks(T).enumerate() {
+        let a0 = tile_a * T;
+        let mut r0 = 0;
+        if tile_rows.len() == T {
+            while r0 + T <= range_bins {
+                let mut tile = [[0u8; T]; T];
+                for (t, src) in tile.iter_mut().zip(tile_rows) {
+                    t.copy_from_slice(&src[r0..r0 + T]);
+                }
+                for dr in 0..T {
+                    let start = (r0 + dr) * azimuths + a0;
+                    let dst = &mut out[start..start + T];
+                    for (da, d) in dst.iter_mut().enumerate() {
+                        *d = tile[da][dr];
+                    }
+                }
+                r0 += T;
+            }
+        }
+        // Ragged edges (the last range bins, or a partial tile of azimuths).
+        for r in r0..range_bins {
+            let start = r * azimuths + a0;
+            for (d, src) in out[start..start + tile_rows.len()]
+                .iter_mut()
+                .zip(tile_rows)
+            {
                 *d = src[r];
             }
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tiled_transpose_handles_ragged_edges() {
+        for (azimuths, bins) in [(21usize, 37usize), (16, 16), (32, 48), (5, 3), (400, 3768)] {
+            let w = METADATA_COLUMNS + bins;
+            let data: Vec<u8> = (0..azimuths * w).map(|i| (i * 31 % 253) as u8).collect();
+            let rows: Vec<&[u8]> = data.chunks_exact(w).collect();
+            let out = transpose_bins(&rows, bins);
+            for r in 0..bins {
+                for a in 0..azimuths {
+                    assert_eq!(
+                        out[r * azimuths + a],
+                        rows[a][METADATA_COLUMNS + r],
+                        "{azimuths}×{bins}: ({r}, {a})"
+                    );
+                }
+            }
+        }
+    }
 }
