@@ -260,11 +260,10 @@ fn transpose_bins(rows: &[&[u8]], range_bins: usize) -> Vec<u8> {
                 for (t, src) in tile.iter_mut().zip(tile_rows) {
                     t.copy_from_slice(&src[r0..r0 + T]);
                 }
-                for dr in 0..T {
-                    let start = (r0 + dr) * azimuths + a0;
-                    let dst = &mut out[start..start + T];
-                    for (da, d) in dst.iter_mut().enumerate() {
-                        *d = tile[da][dr];
+                let out_rows = out[r0 * azimuths..].chunks_exact_mut(azimuths).take(T);
+                for (dr, out_row) in out_rows.enumerate() {
+                    for (d, t) in out_row[a0..a0 + T].iter_mut().zip(&tile) {
+                        *d = t[dr];
                     }
                 }
                 r0 += T;
