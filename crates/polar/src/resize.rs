@@ -41,12 +41,37 @@ use crate::image::PolarImage;
 /// as its first source index plus `taps` weights: the real ones first, in OpenCV's order,
 /// then zero-weight padding, which leaves the f32 sums bit-identical (`x + S·0 = x` for
 /// the non-negative finite values involved).
+///
+/// When long runs of consecutive cells start at consecutive source pixels (`first_d = d +
+/// c`, e.g. 400 → 384 columns: runs of about 24 cells), the table also keeps those runs
+/// and tap-major weights, so each tap becomes one contiguous multiply–add sweep over the
+/// run that the compiler vectorises. Every cell still sums `0 + p_0 + p_1 + …` in the same
+/// order, so both forms give identical f32 results.
 #[derive(Debug, Clone)]
 struct AxisTable {
     taps: usize,
     first: Vec<u32>,
     weight: Vec<f32>,
+    runs: Option<Runs>,
 }
+
+/// Runs of cells with `first_d − d` constant, and the weights stored tap-major
+/// (`weight[k * cells + d]`).
+#[derive(Debug, Clone)]
+struct Runs {
+    runs: Vec<Run>,
+    weight: Vec<f32>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    start: usize,
+    end: usize,
+    offset: usize,
+}
+
+/// Use the run form when runs average at least this many cells.
+const MIN_MEAN_RUN: usize = 8;
 
 /// One entry of OpenCV's area table.
 #[derive(Debug, Clone, Copy)]
@@ -118,11 +143,42 @@ impl AxisTable {
             let k = t.src - first[t.dst] as usize;
             weight[t.dst * width + k] = t.weight;
         }
+        let runs = Self::runs(&first, &weight, width);
         Self {
             taps: width,
             first,
             weight,
+            runs,
         }
+    }
+
+    fn runs(first: &[u32], weight: &[f32], taps: usize) -> Option<Runs> {
+        let cells = first.len();
+        let mut runs: Vec<Run> = Vec::new();
+        for (d, &f) in first.iter().enumerate() {
+            let offset = (f as usize).checked_sub(d)?;
+            match runs.last_mut() {
+                Some(run) if run.offset == offset => run.end = d + 1,
+                _ => runs.push(Run {
+                    start: d,
+                    end: d + 1,
+                    offset,
+                }),
+            }
+        }
+        if runs.is_empty() || cells / runs.len() < MIN_MEAN_RUN {
+            return None;
+        }
+        let mut tap_major = vec![0f32; taps * cells];
+        for (d, w) in weight.chunks_exact(taps).enumerate() {
+            for (k, &a) in w.iter().enumerate() {
+                tap_major[k * cells + d] = a;
+            }
+        }
+        Some(Runs {
+            runs,
+            weight: tap_major,
+        })
     }
 }
 
@@ -316,6 +372,10 @@ impl AreaResizer {
 /// from 0 in table order. `row` carries `taps` zeros after the pixels, read only by
 /// zero-weight padding taps.
 fn horizontal(row: &[f32], x: &AxisTable, buf: &mut [f32]) {
+    if let Some(runs) = &x.runs {
+        horizontal_runs(row, x.taps, runs, buf);
+        return;
+    }
     match x.taps {
         1 => horizontal_fixed::<1>(row, x, buf),
         2 => horizontal_fixed::<2>(row, x, buf),
@@ -337,6 +397,25 @@ fn horizontal(row: &[f32], x: &AxisTable, buf: &mut [f32]) {
                     acc += v * a;
                 }
                 *b = acc;
+            }
+        }
+    }
+}
+
+/// The run form of [`horizontal`]: per run and tap, one contiguous sweep
+/// `buf[d] += row[d + offset + k] · α_dk`.
+fn horizontal_runs(row: &[f32], taps: usize, runs: &Runs, buf: &mut [f32]) {
+    let cells = buf.len();
+    buf.fill(0.0);
+    for run in &runs.runs {
+        let n = run.end - run.start;
+        let b = &mut buf[run.start..run.end];
+        for k in 0..taps {
+            let s0 = run.start + run.offset + k;
+            let src = &row[s0..s0 + n];
+            let w = &runs.weight[k * cells + run.start..k * cells + run.end];
+            for ((b, &v), &a) in b.iter_mut().zip(src).zip(w) {
+                *b += v * a;
             }
         }
     }
@@ -417,6 +496,29 @@ mod tests {
             assert_eq!(w[0].0, d * 84);
             assert!(w.iter().all(|&(_, a)| a == (1.0f64 / 84.0) as f32));
         }
+    }
+
+    #[test]
+    fn run_and_cell_forms_of_the_horizontal_pass_are_bit_identical() {
+        for (src, dst) in [(400usize, 384usize), (3360, 3000), (1000, 999)] {
+            let taps = area_taps(src, dst, 1.0 / (dst as f64 / src as f64));
+            let with_runs = AxisTable::new(&taps, dst);
+            assert!(with_runs.runs.is_some(), "{src} -> {dst} has long runs");
+            let cells_only = AxisTable {
+                runs: None,
+                ..with_runs.clone()
+            };
+            let mut row: Vec<f32> = (0..src).map(|i| ((i * 7919) % 256) as f32).collect();
+            row.extend(std::iter::repeat_n(0.0, with_runs.taps));
+            let (mut a, mut b) = (vec![0f32; dst], vec![0f32; dst]);
+            horizontal(&row, &with_runs, &mut a);
+            horizontal(&row, &cells_only, &mut b);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{src} -> {dst}");
+        }
+        // 400 -> 120 has no long runs and keeps the cell form.
+        let taps = area_taps(400, 120, 1.0 / (120.0 / 400.0));
+        assert!(AxisTable::new(&taps, 120).runs.is_none());
     }
 
     #[test]
