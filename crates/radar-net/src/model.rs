@@ -311,7 +311,10 @@ impl ModuleT for BasicBlock {
             y = eca.forward(&y)?;
         }
         let d = self.ds_conv.forward(x)?.apply_t(&self.ds_bn, train)?;
-        (y + d)?.relu()
+        match self.ds_bn.kernels {
+            ConvKernels::Custom => kernels::add_relu_fused(&y, &d),
+            ConvKernels::Stock => (y + d)?.relu(),
+        }
     }
 }
 

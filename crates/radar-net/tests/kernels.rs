@@ -351,3 +351,28 @@ fn batch_norm_matches_stock_forward_and_backward() -> Result<()> {
     }
     Ok(())
 }
+
+#[test]
+fn add_relu_matches_stock() -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(19);
+    for dtype in [DType::F32, DType::F64] {
+        let a = Var::from_tensor(&randn(&mut rng, &[3, 4, 33, 65], dtype)?)?;
+        let b = Var::from_tensor(&randn(&mut rng, &[3, 4, 33, 65], dtype)?)?;
+        let up = randn(&mut rng, &[3, 4, 33, 65], dtype)?;
+        let y = kernels::add_relu_fused(a.as_tensor(), b.as_tensor())?;
+        let ys = (a.as_tensor() + b.as_tensor())?.relu()?;
+        anyhow::ensure!(rel_to_max(&y, &ys)? == 0.0, "fwd");
+        let gc = (&y * &up)?.sum_all()?.backward()?;
+        let gs = (&ys * &up)?.sum_all()?.backward()?;
+        for v in [&a, &b] {
+            anyhow::ensure!(
+                rel_to_max(
+                    gc.get(v.as_tensor()).expect("c"),
+                    gs.get(v.as_tensor()).expect("s")
+                )? == 0.0,
+                "bwd"
+            );
+        }
+    }
+    Ok(())
+}

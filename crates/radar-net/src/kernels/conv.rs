@@ -106,6 +106,24 @@ impl CylConvGeom {
         let j = ow * self.stride + kw + self.w - self.pad; // j >= 0 as pad <= w
         j % self.w
     }
+    /// Output columns `[lo, hi)` whose kernel column `kw` reads inside `[0, w)` without
+    /// wrapping, and the input column read by `lo`.
+    fn interior(&self, kw: usize) -> (usize, usize, usize) {
+        let s = self.stride;
+        let lo = if kw < self.pad {
+            (self.pad - kw).div_ceil(s)
+        } else {
+            0
+        };
+        let hi = match (self.w - 1 + self.pad).checked_sub(kw) {
+            Some(last) => (last / s + 1).min(self.wo),
+            None => 0,
+        };
+        if lo >= hi {
+            return (0, 0, 0);
+        }
+        (lo, hi, lo * s + kw - self.pad)
+    }
     /// Height index read by output row `oh` for kernel row `kh`, `None` in the zero padding.
     fn src_row(&self, oh: usize, kh: usize) -> Option<usize> {
         (oh * self.stride + kh)
@@ -141,8 +159,15 @@ fn im2col<T: WithDType>(g: &CylConvGeom, x: &[T], col: &mut [T]) {
                                     done += n;
                                 }
                             } else {
-                                for (ow, d) in dst.iter_mut().enumerate() {
-                                    *d = src[g.src_col(ow, kw)];
+                                let (lo, hi, j0) = g.interior(kw);
+                                for (d, v) in dst[lo..hi]
+                                    .iter_mut()
+                                    .zip(src[j0..].iter().step_by(g.stride))
+                                {
+                                    *d = *v;
+                                }
+                                for ow in (0..lo).chain(hi..g.wo) {
+                                    dst[ow] = src[g.src_col(ow, kw)];
                                 }
                             }
                         }
@@ -182,8 +207,12 @@ fn col2im_add<T: WithDType>(g: &CylConvGeom, dcol: &[T], dx: &mut [T]) {
                             done += n;
                         }
                     } else {
-                        for (ow, s) in src.iter().enumerate() {
-                            dst[g.src_col(ow, kw)] += *s;
+                        let (lo, hi, j0) = g.interior(kw);
+                        for (d, v) in dst[j0..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
+                            *d += *v;
+                        }
+                        for ow in (0..lo).chain(hi..g.wo) {
+                            dst[g.src_col(ow, kw)] += src[ow];
                         }
                     }
                 }
