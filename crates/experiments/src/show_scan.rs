@@ -43,7 +43,7 @@ pub struct ShowScanOptions {
 pub struct ShowScanSummary {
     /// Input file.
     pub file: PathBuf,
-    /// Recognised layout (`mulran_polar`, `mulran_oxford_form`, `robot_car`, or
+    /// Recognised layout (`mulran_polar`, `mulran_oxford_form`, `robotcar`, or
     /// `downsampled`).
     pub layout: String,
     /// Range bins × azimuths of the polar image.
@@ -88,10 +88,7 @@ fn load_polar(
     let gray = read_gray8_png(path)?;
     if ScanLayout::detect(gray.width, gray.height).is_some() {
         let scan = scan_from_gray8(gray, path, None, &options.decode)?;
-        let layout = serde_json::to_value(scan.layout)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_else(|| format!("{:?}", scan.layout));
+        let layout = scan.layout.name().to_owned();
         let geometry = scan.geometry();
         return Ok((scan.image, geometry, layout, scan.padded_azimuths));
     }

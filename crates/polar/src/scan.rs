@@ -33,7 +33,22 @@ pub enum ScanLayout {
     RobotCar,
 }
 
+impl std::fmt::Display for ScanLayout {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl ScanLayout {
+    /// Short name, as in configs and JSON: `mulran_polar`, `mulran_oxford_form`, `robotcar`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ScanLayout::MulranPolar => "mulran_polar",
+            ScanLayout::MulranOxfordForm => "mulran_oxford_form",
+            ScanLayout::RobotCar => "robotcar",
+        }
+    }
+
     /// Image `(width, height)` of a complete scan file in this layout.
     pub fn file_size(self) -> (usize, usize) {
         match self {

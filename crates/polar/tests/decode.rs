@@ -179,6 +179,27 @@ fn robotcar_with_399_azimuths_is_rejected_when_configured() {
 }
 
 #[test]
+fn layout_names_match_their_serde_names() {
+    for layout in [
+        ScanLayout::MulranPolar,
+        ScanLayout::MulranOxfordForm,
+        ScanLayout::RobotCar,
+    ] {
+        let json = serde_json::to_string(&layout).unwrap();
+        assert_eq!(json, format!("\"{}\"", layout.name()));
+        assert_eq!(layout.to_string(), layout.name());
+    }
+    assert_eq!(ScanLayout::detect(3779, 400), Some(ScanLayout::RobotCar));
+    assert_eq!(
+        ScanLayout::detect(3371, 399),
+        Some(ScanLayout::MulranOxfordForm)
+    );
+    assert_eq!(ScanLayout::detect(400, 3360), Some(ScanLayout::MulranPolar));
+    assert_eq!(ScanLayout::detect(400, 3359), None);
+    assert_eq!(ScanLayout::detect(384, 128), None);
+}
+
+#[test]
 fn policy_is_read_from_config_text() {
     let cfg: DecodeConfig = toml::from_str("missing_azimuth_policy = \"reject\"").unwrap();
     assert_eq!(cfg.missing_azimuth_policy, MissingAzimuthPolicy::Reject);
