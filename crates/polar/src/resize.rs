@@ -30,8 +30,10 @@
 //! both axes.
 //!
 //! Every operation above is performed in the same precision and the same order as OpenCV's
-//! scalar code (f32 products and sums, no fused multiply-add), so outputs are expected to
-//! be bit-identical; the parity test on the fixtures checks it to within 1 grey level.
+//! scalar code (f32 products and sums, no fused multiply-add; the implementation only
+//! changes *which* independent sums are computed together, never the order inside one),
+//! so outputs are expected to be bit-identical. The parity test requires at most 1 grey
+//! level of difference on the four fixture images; they currently match exactly.
 
 use crate::error::{PolarError, Result};
 use crate::image::PolarImage;
