@@ -14,6 +14,14 @@ pub enum ExperimentError {
     #[error(transparent)]
     Polar(#[from] radarloc_polar::PolarError),
 
+    /// Metric learning / training.
+    #[error(transparent)]
+    Metric(#[from] radarloc_metric::MetricError),
+
+    /// Retrieval, evaluation or reports.
+    #[error(transparent)]
+    Retrieval(#[from] radarloc_retrieval::RetrievalError),
+
     /// A file or folder that could not be read or written.
     #[error("{path}: {source}")]
     Io {

@@ -1,29 +1,99 @@
-//! `cargo xtask train-radar`: the paper's main experiment. Not built yet: the radar
-//! network, metric-learning and trainer issues fill it in.
+//! `cargo xtask train-radar`: the paper's main experiment (train RadarLoc, evaluate it
+//! beside Ring key and ScanContext on every evaluation set, with and without rotation).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use radarloc_experiments::config::load_toml_or_default;
+use radarloc_experiments::train_radar::{
+    run as run_experiment, TrainRadarConfig, TrainRadarRequest, CONFIG_FILE,
+};
+
+/// Config used when neither `--config` nor `--data-root` is given (the synthetic default).
+const SYNTHETIC_CONFIG: &str = "configs/radarloc-synthetic.toml";
 
 /// Arguments of `train-radar`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Experiment configuration (TOML); paper defaults when absent.
+    /// Experiment configuration (TOML). Default: `configs/radarloc-synthetic.toml` on the
+    /// synthetic data, the paper's values (`configs/radarloc.toml`) with `--data-root`.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Dataset root; the synthetic `small` default is generated when absent.
+    /// Dataset root (MulRan sequences, optionally RobotCar traversals); the synthetic
+    /// `small` default is generated into data/synthetic-small when absent.
     #[arg(long)]
     data_root: Option<PathBuf>,
-    /// Number of training epochs (overrides the config).
+    /// Number of training epochs (overrides the config; with --resume, the new total).
     #[arg(long)]
     epochs: Option<usize>,
-    /// Resume the run in this folder.
+    /// Resume the run in this folder (its config.toml is used).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Run folder (default runs/<UTC time>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Seed of the weights, sampler and augmentation (overrides the config).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Hide the progress bars.
+    #[arg(long)]
+    quiet: bool,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!(
-        "`cargo xtask train-radar` is not built yet: the radar network (issue 5) and the \
-         trainer (issue 6) have not landed. Available now: synth, prepare, list-readings, \
-         show-scan, baselines (see `cargo xtask --help`)."
-    )
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let root = repo_root();
+    let mut config: TrainRadarConfig = match (&args.resume, &args.config, &args.data_root) {
+        (Some(dir), _, _) => load_toml_or_default(Some(&dir.join(CONFIG_FILE)))?,
+        (None, Some(c), _) => load_toml_or_default(Some(c))?,
+        (None, None, None) => load_toml_or_default(Some(&root.join(SYNTHETIC_CONFIG)))?,
+        (None, None, Some(_)) => TrainRadarConfig::default(),
+    };
+    if let Some(e) = args.epochs {
+        config.train.epochs = e;
+    }
+    if let Some(s) = args.seed {
+        config.train.seed = s;
+    }
+    if args.quiet {
+        config.train.progress = false;
+    }
+    let report = run_experiment(&TrainRadarRequest {
+        config,
+        data_root: args.data_root,
+        repo_root: root,
+        run_dir: args.run_dir,
+        resume: args.resume,
+    })?;
+    println!(
+        "{:<12} {:<28} {:>10} {:>10}",
+        "set", "method", "R@1 5 m", "R@1 10 m"
+    );
+    let fmt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.3}"));
+    for r in &report.recall_at_1 {
+        let label = match r.rotation.label() {
+            "" => r.method.clone(),
+            l => format!("{} ({l})", r.method),
+        };
+        println!(
+            "{:<12} {:<28} {:>10} {:>10}",
+            r.set,
+            label,
+            fmt(r.at_5m),
+            fmt(r.at_10m)
+        );
+    }
+    println!(
+        "run folder {} (data {:.0} s, training {:.0} s, evaluation {:.0} s)",
+        report.run_dir.display(),
+        report.seconds_data,
+        report.seconds_train,
+        report.seconds_eval
+    );
+    Ok(())
 }

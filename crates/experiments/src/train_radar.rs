@@ -1,0 +1,912 @@
+//! `train-radar`: the paper's main experiment. Train RadarLoc on the Sejong training split
+//! (outside the test regions), then evaluate it beside Ring key and ScanContext on every
+//! evaluation set, with and without randomly rotated queries (Table 2).
+//!
+//! With no data root the synthetic default (`small`, radar only) is generated into
+//! `<repo>/data/synthetic-small` if absent, and prepared as MulRan and RobotCar data; the
+//! RobotCar-format set is the cross-dataset column. A run folder holds:
+//!
+//! ```text
+//! runs/<UTC time>/config.toml              the resolved configuration
+//! runs/<UTC time>/metrics.jsonl            one EpochRecord per line
+//! runs/<UTC time>/checkpoint.safetensors   weights + Adam moments + sampler/RNG state (atomic)
+//! runs/<UTC time>/weights.safetensors      weights only (PyTorch state-dict names)
+//! runs/<UTC time>/report.json              every set's EvaluationReport + timings
+//! runs/<UTC time>/report.md                Table 2 layout + per-set Recall@N tables
+//! runs/<UTC time>/recall_<set>.png         Recall@N at 5 m (and 10 m)
+//! ```
+//!
+//! The model and loss code see no path: the trainer (crate `metric`) gets a batch source,
+//! an encoder and a checkpoint sink from here, and returns checkpoints as bytes.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use radarloc_datasets::{
+    list_sequences, DatasetKind, EvaluationSet, Reading, Sensor, TrainingTuples,
+};
+use radarloc_metric::{
+    BatchSource, BoxError, Checkpoint, CheckpointSink, Encoder, EpochRecord, PlaceTuples, TrainSet,
+    TrainerConfig,
+};
+use radarloc_polar::{
+    normalize, random_flip_batch, read_downsampled, resize_area, roll_azimuth_in_place,
+    train_transform, NormalizeConfig, PolarImage, RadarAugmentConfig, NETWORK_SIZE,
+    SCAN_CONTEXT_SIZE,
+};
+use radarloc_radar_net::{is_buffer, RadarLoc, RadarLocConfig};
+use radarloc_retrieval::{
+    random_column_shifts, recall_plot_png, table2_markdown, DescriptorIndex, Descriptors,
+    EvaluationReport, PlotConfig, PolarGrid, QueryRotation, RecallConfig, RecallEvaluator,
+    ScanContextConfig, ScanContextIndex, RINGS, SECTORS,
+};
+
+use crate::config::write_toml;
+use crate::error::{ExperimentError, Result};
+use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
+use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
+
+/// Network input size (downsampled further from the prepared 384 × 128 images when
+/// smaller; both must be multiples of the network's size multiple, 32).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputConfig {
+    /// Azimuth columns.
+    pub width: usize,
+    /// Range rows.
+    pub height: usize,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        Self {
+            width: NETWORK_SIZE.width,
+            height: NETWORK_SIZE.height,
+        }
+    }
+}
+
+/// The synthetic default dataset (used when no data root is given).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SyntheticConfig {
+    /// Scale of the generated world.
+    pub scale: Scale,
+    /// Seed of the world.
+    pub seed: u64,
+    /// Folder under the repository root.
+    pub folder: String,
+}
+
+impl Default for SyntheticConfig {
+    fn default() -> Self {
+        Self {
+            scale: Scale::Small,
+            seed: 0,
+            folder: "data/synthetic-small".into(),
+        }
+    }
+}
+
+/// Evaluation settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RadarEvalConfig {
+    /// Recall@N protocol (5 / 10 m, N ≤ 25, 20 m query filter).
+    pub recall: RecallConfig,
+    /// ScanContext re-ranking.
+    pub scan_context: ScanContextConfig,
+    /// Descriptor batch size.
+    pub batch_size: usize,
+    /// Seed of the random query rotations.
+    pub rotation_seed: u64,
+    /// Plot size.
+    pub plot: PlotConfig,
+}
+
+impl Default for RadarEvalConfig {
+    fn default() -> Self {
+        Self {
+            recall: RecallConfig::default(),
+            scan_context: ScanContextConfig::default(),
+            batch_size: 16,
+            rotation_seed: 1,
+            plot: PlotConfig::default(),
+        }
+    }
+}
+
+/// Configuration of `train-radar` (paper defaults; `configs/radarloc.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainRadarConfig {
+    /// Network.
+    pub model: RadarLocConfig,
+    /// Trainer: epochs, loss, optimiser, schedule, sampler.
+    pub train: TrainerConfig,
+    /// Training augmentation.
+    pub augment: RadarAugmentConfig,
+    /// Image normalisation.
+    pub normalize: NormalizeConfig,
+    /// Network input size.
+    pub input: InputConfig,
+    /// `prepare` settings (readers, tuples, evaluation sets).
+    pub prepare: PrepareConfig,
+    /// Evaluation.
+    pub eval: RadarEvalConfig,
+    /// Synthetic default dataset.
+    pub synthetic: SyntheticConfig,
+    /// Use at most this many training readings (0: all), taken evenly along the list.
+    pub max_train_readings: usize,
+}
+
+impl Default for TrainRadarConfig {
+    fn default() -> Self {
+        Self {
+            model: RadarLocConfig::default(),
+            train: TrainerConfig::default(),
+            augment: RadarAugmentConfig::default(),
+            normalize: NormalizeConfig::default(),
+            input: InputConfig::default(),
+            prepare: PrepareConfig::default(),
+            eval: RadarEvalConfig::default(),
+            synthetic: SyntheticConfig::default(),
+            max_train_readings: 0,
+        }
+    }
+}
+
+impl TrainRadarConfig {
+    /// Checks what can be checked before any data is read.
+    pub fn validate(&self) -> Result<()> {
+        let bad =
+            |message: String| ExperimentError::Invalid(format!("train-radar config: {message}"));
+        self.train.validate()?;
+        self.augment.validate()?;
+        self.normalize.validate()?;
+        self.eval.recall.validate()?;
+        self.model
+            .validate()
+            .map_err(|e| bad(format!("[model] {e}")))?;
+        let m = self.model.size_multiple();
+        let i = self.input;
+        if i.width == 0 || i.height == 0 || i.width % m != 0 || i.height % m != 0 {
+            return Err(bad(format!(
+                "[input] {} × {} must be positive multiples of {m}",
+                i.width, i.height
+            )));
+        }
+        if i.width > NETWORK_SIZE.width || i.height > NETWORK_SIZE.height {
+            return Err(bad(format!(
+                "[input] {} × {} is larger than the prepared {} × {} images",
+                i.width, i.height, NETWORK_SIZE.width, NETWORK_SIZE.height
+            )));
+        }
+        if self.eval.batch_size == 0 {
+            return Err(bad("[eval] batch_size must be at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+/// What `train-radar` is asked to do.
+#[derive(Debug, Clone)]
+pub struct TrainRadarRequest {
+    /// The configuration (for a resumed run: the run's own `config.toml`).
+    pub config: TrainRadarConfig,
+    /// Dataset root (MulRan layout, optionally RobotCar traversals beside); `None`: the
+    /// synthetic default.
+    pub data_root: Option<PathBuf>,
+    /// Repository root (synthetic data folder and `runs/`).
+    pub repo_root: PathBuf,
+    /// Run folder to create (default `runs/<UTC time>`).
+    pub run_dir: Option<PathBuf>,
+    /// Resume the run in this folder.
+    pub resume: Option<PathBuf>,
+}
+
+/// Recall@1 of one method on one set.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Recall1 {
+    /// Evaluation set.
+    pub set: String,
+    /// Method.
+    pub method: String,
+    /// Rotation variant.
+    pub rotation: QueryRotation,
+    /// Recall@1 at 5 m.
+    pub at_5m: Option<f64>,
+    /// Recall@1 at 10 m.
+    pub at_10m: Option<f64>,
+}
+
+/// What a run did (also `report.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainRadarReport {
+    /// Run folder.
+    pub run_dir: PathBuf,
+    /// Data root used.
+    pub data_root: PathBuf,
+    /// Training readings (elements of the training set).
+    pub train_readings: usize,
+    /// Validation readings.
+    pub val_readings: usize,
+    /// Epochs completed.
+    pub epochs: usize,
+    /// Final training loss and active fraction.
+    pub final_train_loss: Option<f64>,
+    /// Final active-triplet fraction.
+    pub final_active_fraction: Option<f64>,
+    /// Seconds: data generation + preparation, training, evaluation.
+    pub seconds_data: f64,
+    /// Seconds of training (this call).
+    pub seconds_train: f64,
+    /// Seconds of evaluation.
+    pub seconds_eval: f64,
+    /// Recall@1 table.
+    pub recall_at_1: Vec<Recall1>,
+    /// Every set's full report.
+    pub sets: Vec<EvaluationReport>,
+}
+
+/// File names inside a run folder.
+pub const CONFIG_FILE: &str = "config.toml";
+/// Metrics, one JSON line per epoch.
+pub const METRICS_FILE: &str = "metrics.jsonl";
+/// Resumable checkpoint.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// Weights only.
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
+
+/// Runs the experiment.
+pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
+    let cfg = &req.config;
+    cfg.validate()?;
+    let started = Instant::now();
+
+    // Run folder.
+    let run_dir = match (&req.resume, &req.run_dir) {
+        (Some(r), _) => r.clone(),
+        (None, Some(d)) => d.clone(),
+        (None, None) => req.repo_root.join("runs").join(utc_stamp()),
+    };
+    if req.resume.is_none() {
+        if run_dir.join(CHECKPOINT_FILE).exists() {
+            return Err(ExperimentError::Invalid(format!(
+                "{} already holds a run: pass --resume {} to continue it",
+                run_dir.display(),
+                run_dir.display()
+            )));
+        }
+        std::fs::create_dir_all(&run_dir).map_err(|e| ExperimentError::io(&run_dir, e))?;
+        write_toml(&run_dir.join(CONFIG_FILE), cfg)?;
+    }
+    let resume = match &req.resume {
+        Some(dir) => {
+            let path = dir.join(CHECKPOINT_FILE);
+            let bytes = std::fs::read(&path).map_err(|e| ExperimentError::io(&path, e))?;
+            let ck = Checkpoint::from_bytes(&bytes)
+                .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
+            truncate_metrics(&dir.join(METRICS_FILE), ck.epochs_done)?;
+            Some(ck)
+        }
+        None => None,
+    };
+    log::info!("train-radar: run folder {}", run_dir.display());
+
+    // Data.
+    let (data_root, kinds) = prepare_data(req)?;
+    let seconds_data = started.elapsed().as_secs_f64();
+
+    // Training set.
+    let tuples_path = train_tuples_path(&data_root, DatasetKind::Mulran, Sensor::Radar);
+    let train_tuples = TrainingTuples::load(&tuples_path, &cfg.prepare.tuples)?;
+    let (train_readings, train_place) = subset(&train_tuples, cfg.max_train_readings)?;
+    let val_readings = validation_readings(&data_root, cfg)?;
+    let val_place = place_tuples(&TrainingTuples::build(&val_readings, cfg.prepare.tuples)?)?;
+    log::info!(
+        "train-radar: {} training readings, {} validation readings",
+        train_readings.len(),
+        val_readings.len()
+    );
+    let train_source = RadarImages::new(&train_readings, cfg);
+    let val_source = RadarImages::new(&val_readings, cfg);
+
+    // Model.
+    let encoder = RadarEncoder::new(&cfg.model, cfg.train.seed)?;
+    let mut sink = RunSink {
+        dir: run_dir.clone(),
+    };
+    let t0 = Instant::now();
+    let outcome = radarloc_metric::train(
+        &encoder,
+        TrainSet {
+            source: &train_source,
+            tuples: &train_place,
+        },
+        (val_place.len() >= 4).then_some(TrainSet {
+            source: &val_source,
+            tuples: &val_place,
+        }),
+        &cfg.train,
+        &mut sink,
+        resume.as_ref(),
+    )?;
+    let seconds_train = t0.elapsed().as_secs_f64();
+    let epochs = outcome
+        .checkpoint
+        .as_ref()
+        .map(|c| c.epochs_done)
+        .or(resume.as_ref().map(|c| c.epochs_done))
+        .unwrap_or(0);
+    if outcome.checkpoint.is_none() {
+        if let Some(ck) = &resume {
+            radarloc_metric::restore_variables(&encoder.variables(), &ck.model)?;
+        }
+    }
+
+    // Evaluation.
+    let t1 = Instant::now();
+    let mut sets = Vec::new();
+    for kind in kinds {
+        for set in load_sets(&data_root, kind, cfg)? {
+            sets.push(evaluate_set(&encoder, kind, &set, cfg)?);
+        }
+    }
+    let seconds_eval = t1.elapsed().as_secs_f64();
+
+    let last = outcome.records.last();
+    let report = TrainRadarReport {
+        run_dir: run_dir.clone(),
+        data_root: data_root.clone(),
+        train_readings: train_readings.len(),
+        val_readings: val_readings.len(),
+        epochs,
+        final_train_loss: last.map(|r| r.train.loss),
+        final_active_fraction: last.map(|r| r.train.active_fraction),
+        seconds_data,
+        seconds_train,
+        seconds_eval,
+        recall_at_1: recall_table(&sets),
+        sets,
+    };
+    write_reports(&run_dir, &report, cfg)?;
+    Ok(report)
+}
+
+/// Generates / prepares the data; returns the data root and the dataset kinds present.
+fn prepare_data(req: &TrainRadarRequest) -> Result<(PathBuf, Vec<DatasetKind>)> {
+    let cfg = &req.config;
+    let root = match &req.data_root {
+        Some(r) => r.clone(),
+        None => {
+            let dir = req.repo_root.join(&cfg.synthetic.folder);
+            let synth = SynthConfig {
+                presets: Preset::ALL.to_vec(),
+                scale: cfg.synthetic.scale,
+                seed: cfg.synthetic.seed,
+                sensors: Sensors::parse("radar")
+                    .map_err(|e| ExperimentError::Invalid(e.to_string()))?,
+                ..SynthConfig::default()
+            };
+            ensure_synthetic(&synth, &dir).map_err(|e| {
+                ExperimentError::Invalid(format!("synthetic data in {}: {e}", dir.display()))
+            })?;
+            dir
+        }
+    };
+    let mut kinds = Vec::new();
+    for kind in [DatasetKind::Mulran, DatasetKind::RobotCar] {
+        if list_sequences(&root, kind).is_err() {
+            continue;
+        }
+        let summary = prepare(&root, kind, &cfg.prepare, Some(&[Sensor::Radar]))?;
+        for note in &summary.notes {
+            log::info!("prepare {}: {note}", kind.name());
+        }
+        kinds.push(kind);
+    }
+    if !kinds.contains(&DatasetKind::Mulran) {
+        return Err(ExperimentError::Invalid(format!(
+            "no MulRan sequence under {}: train-radar trains on the Sejong training split",
+            root.display()
+        )));
+    }
+    let tuples = train_tuples_path(&root, DatasetKind::Mulran, Sensor::Radar);
+    if !tuples.is_file() {
+        return Err(ExperimentError::Invalid(format!(
+            "{} was not written: no MulRan sequence with test regions (Sejong) has readings outside them",
+            tuples.display()
+        )));
+    }
+    Ok((root, kinds))
+}
+
+/// Training readings and their tuples, thinned to at most `max` readings (0: all).
+fn subset(t: &TrainingTuples, max: usize) -> Result<(Vec<Reading>, PlaceTuples)> {
+    if max == 0 || t.len() <= max {
+        return Ok((t.readings.clone(), place_tuples(t)?));
+    }
+    let keep: Vec<usize> = (0..max).map(|i| i * t.len() / max).collect();
+    let readings: Vec<Reading> = keep.iter().map(|&i| t.readings[i].clone()).collect();
+    let sub = TrainingTuples::build(&readings, t.params)?;
+    Ok((readings, place_tuples(&sub)?))
+}
+
+fn place_tuples(t: &TrainingTuples) -> Result<PlaceTuples> {
+    Ok(PlaceTuples::new(
+        t.tuples.iter().map(|x| x.positives.clone()).collect(),
+        t.tuples.iter().map(|x| x.non_negatives.clone()).collect(),
+    )?)
+}
+
+/// Validation readings: the map and query readings of the first MulRan evaluation set
+/// with test regions (Sejong), used only to monitor the loss (no model selection).
+fn validation_readings(root: &Path, cfg: &TrainRadarConfig) -> Result<Vec<Reading>> {
+    let sets = load_sets(root, DatasetKind::Mulran, cfg)?;
+    let Some(set) = sets
+        .iter()
+        .find(|s| s.name.eq_ignore_ascii_case("sejong"))
+        .or(sets.first())
+    else {
+        return Ok(Vec::new());
+    };
+    let mut r = set.map.clone();
+    r.extend(set.query.iter().cloned());
+    Ok(r)
+}
+
+fn load_sets(root: &Path, kind: DatasetKind, cfg: &TrainRadarConfig) -> Result<Vec<EvaluationSet>> {
+    let dir = prepared_dir(root, kind, Sensor::Radar);
+    if !dir.is_dir() {
+        return Ok(Vec::new());
+    }
+    match crate::prepare::load_eval_sets(root, kind, Sensor::Radar, &cfg.prepare.eval) {
+        Ok(s) => Ok(s),
+        Err(ExperimentError::Invalid(_)) => Ok(Vec::new()),
+        Err(e) => Err(e),
+    }
+}
+
+/// Reads one network input image (downsampled further if the input is smaller).
+fn read_input(reading: &Reading, input: InputConfig) -> Result<PolarImage<u8>> {
+    let path = reading.derived_path(&NETWORK_SIZE.folder_name());
+    let img = read_downsampled(&path, NETWORK_SIZE.width, NETWORK_SIZE.height)?;
+    if input.width == NETWORK_SIZE.width && input.height == NETWORK_SIZE.height {
+        Ok(img)
+    } else {
+        Ok(resize_area(&img, input.width, input.height)?)
+    }
+}
+
+fn to_batch(images: &[PolarImage<f32>], input: InputConfig) -> Result<Tensor> {
+    let mut data = Vec::with_capacity(images.len() * input.width * input.height);
+    for img in images {
+        data.extend_from_slice(img.data());
+    }
+    Ok(Tensor::from_vec(
+        data,
+        (images.len(), 1, input.height, input.width),
+        &Device::Cpu,
+    )
+    .map_err(radarloc_metric::MetricError::from)?)
+}
+
+/// Training / validation images of a list of readings.
+struct RadarImages {
+    readings: Vec<Reading>,
+    augment: RadarAugmentConfig,
+    normalize: NormalizeConfig,
+    input: InputConfig,
+}
+
+impl RadarImages {
+    fn new(readings: &[Reading], cfg: &TrainRadarConfig) -> Self {
+        Self {
+            readings: readings.to_vec(),
+            augment: cfg.augment,
+            normalize: cfg.normalize,
+            input: cfg.input,
+        }
+    }
+
+    fn load_batch(&self, indices: &[usize], seed: Option<u64>) -> Result<Tensor> {
+        let mut images = indices
+            .par_iter()
+            .enumerate()
+            .map(|(k, &i)| {
+                let reading = self.readings.get(i).ok_or_else(|| {
+                    ExperimentError::Invalid(format!(
+                        "batch element {i} out of range ({} readings)",
+                        self.readings.len()
+                    ))
+                })?;
+                let img = read_input(reading, self.input)?;
+                match seed {
+                    Some(s) => {
+                        let mut rng = ChaCha8Rng::seed_from_u64(s);
+                        rng.set_stream(k as u64 + 1);
+                        Ok(train_transform(&img, &self.augment, &self.normalize, &mut rng)?.0)
+                    }
+                    None => Ok(normalize(&img, &self.normalize)?),
+                }
+            })
+            .collect::<Result<Vec<_>>>()?;
+        if let Some(s) = seed {
+            let mut rng = ChaCha8Rng::seed_from_u64(s);
+            random_flip_batch(&mut images, self.augment.flip_probability, &mut rng);
+        }
+        to_batch(&images, self.input)
+    }
+}
+
+impl BatchSource for RadarImages {
+    type Batch = Tensor;
+    fn load(&self, indices: &[usize], seed: Option<u64>) -> std::result::Result<Tensor, BoxError> {
+        self.load_batch(indices, seed)
+            .map_err(|e| Box::new(e) as BoxError)
+    }
+}
+
+/// RadarLoc behind the trainer's encoder trait.
+struct RadarEncoder {
+    varmap: VarMap,
+    model: RadarLoc,
+}
+
+impl RadarEncoder {
+    /// A fresh network with weights drawn from a seeded RNG (candle's CPU RNG cannot be
+    /// seeded): conv weights ~ N(0, 2 / fan_out) as the network's own initialiser, ECA
+    /// weights ~ U(±1/√k); constants (BN, GeM p) as built.
+    fn new(cfg: &RadarLocConfig, seed: u64) -> Result<Self> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let model = RadarLoc::new(cfg, vb)
+            .map_err(|e| ExperimentError::Invalid(format!("building RadarLoc: {e}")))?;
+        let enc = Self { varmap, model };
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(99);
+        for (name, var) in enc.variables() {
+            let dims = var.dims().to_vec();
+            let n = var.elem_count();
+            let values: Option<Vec<f32>> = match dims.as_slice() {
+                [co, _, kh, kw] if name.ends_with("weight") => {
+                    let std = (2.0 / (co * kh * kw) as f64).sqrt();
+                    let normal = Normal::new(0.0, std)
+                        .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+                    Some((0..n).map(|_| normal.sample(&mut rng) as f32).collect())
+                }
+                [1, 1, k] if name.ends_with("weight") => {
+                    let b = 1.0 / (*k as f64).sqrt();
+                    Some((0..n).map(|_| rng.random_range(-b..b) as f32).collect())
+                }
+                _ => None,
+            };
+            if let Some(v) = values {
+                let t = Tensor::from_vec(v, dims, &Device::Cpu)
+                    .map_err(radarloc_metric::MetricError::from)?;
+                var.set(&t).map_err(radarloc_metric::MetricError::from)?;
+            }
+        }
+        Ok(enc)
+    }
+
+    /// Descriptors of `images` in eval mode.
+    fn describe(&self, images: &[PolarImage<f32>], input: InputConfig) -> Result<Vec<f32>> {
+        let x = to_batch(images, input)?;
+        let d = self.embed(&x, false)?;
+        Ok(d.flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(radarloc_metric::MetricError::from)?)
+    }
+}
+
+impl Encoder for RadarEncoder {
+    type Batch = Tensor;
+    fn embed(&self, batch: &Tensor, train: bool) -> radarloc_metric::Result<Tensor> {
+        self.model
+            .forward_t(batch, train)
+            .map_err(|e| radarloc_metric::MetricError::Candle(candle_core::Error::wrap(e)))
+    }
+    fn variables(&self) -> Vec<(String, Var)> {
+        let data = match self.varmap.data().lock() {
+            Ok(d) => d,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+    fn is_trainable(&self, name: &str) -> bool {
+        !is_buffer(name)
+    }
+}
+
+/// Writes the checkpoint (atomically), the weights and one metrics line per epoch.
+struct RunSink {
+    dir: PathBuf,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| ExperimentError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))
+}
+
+impl RunSink {
+    fn save(&self, record: &EpochRecord, ck: &Checkpoint) -> Result<()> {
+        write_atomic(&self.dir.join(CHECKPOINT_FILE), &ck.to_bytes()?)?;
+        write_atomic(&self.dir.join(WEIGHTS_FILE), &ck.weights_safetensors()?)?;
+        let path = self.dir.join(METRICS_FILE);
+        let line = serde_json::to_string(record).map_err(|e| ExperimentError::Json {
+            path: path.clone(),
+            source: e,
+        })?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| ExperimentError::io(&path, e))?;
+        writeln!(f, "{line}").map_err(|e| ExperimentError::io(&path, e))
+    }
+}
+
+impl CheckpointSink for RunSink {
+    fn epoch_end(
+        &mut self,
+        record: &EpochRecord,
+        ck: &Checkpoint,
+    ) -> std::result::Result<(), BoxError> {
+        self.save(record, ck).map_err(|e| Box::new(e) as BoxError)
+    }
+}
+
+/// Drops metrics lines of epochs not in the checkpoint (a crash between the two writes).
+fn truncate_metrics(path: &Path, epochs_done: usize) -> Result<()> {
+    if !path.is_file() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
+    let mut kept = String::new();
+    for (n, line) in text.lines().enumerate() {
+        let rec: EpochRecord = serde_json::from_str(line)
+            .map_err(|e| ExperimentError::Invalid(format!("{}:{}: {e}", path.display(), n + 1)))?;
+        if rec.epoch < epochs_done {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    write_atomic(path, kept.as_bytes())
+}
+
+fn positions(readings: &[Reading]) -> Vec<[f64; 2]> {
+    readings.iter().map(Reading::xy).collect()
+}
+
+fn scan_context_grid(set: &'static str, i: usize, r: &Reading, shift: usize) -> Result<PolarGrid> {
+    let path = r.derived_path(&SCAN_CONTEXT_SIZE.folder_name());
+    let mut img = read_downsampled(&path, SCAN_CONTEXT_SIZE.width, SCAN_CONTEXT_SIZE.height)?;
+    roll_azimuth_in_place(&mut img, shift as isize);
+    Ok(PolarGrid::from_u8(set, i, img.data(), RINGS, SECTORS)?)
+}
+
+/// Descriptors of readings (eval mode), each query rolled by its shift.
+fn descriptors(
+    enc: &RadarEncoder,
+    readings: &[Reading],
+    shifts: Option<&[usize]>,
+    cfg: &TrainRadarConfig,
+) -> Result<Vec<f32>> {
+    let mut out = Vec::with_capacity(readings.len() * enc.model.descriptor_dim());
+    let idx: Vec<usize> = (0..readings.len()).collect();
+    for chunk in idx.chunks(cfg.eval.batch_size) {
+        let images = chunk
+            .par_iter()
+            .map(|&i| {
+                let img = read_input(&readings[i], cfg.input)?;
+                let mut x = normalize(&img, &cfg.normalize)?;
+                if let Some(s) = shifts {
+                    roll_azimuth_in_place(&mut x, s.get(i).copied().unwrap_or(0) as isize);
+                }
+                Ok(x)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        out.extend(enc.describe(&images, cfg.input)?);
+    }
+    Ok(out)
+}
+
+fn evaluate_set(
+    enc: &RadarEncoder,
+    kind: DatasetKind,
+    set: &EvaluationSet,
+    cfg: &TrainRadarConfig,
+) -> Result<EvaluationReport> {
+    let t = Instant::now();
+    let rc = &cfg.eval.recall;
+    let eval = RecallEvaluator::new(&positions(&set.map), &positions(&set.query), rc.clone())?;
+    let mut report = EvaluationReport::new(
+        kind.name(),
+        &set.name,
+        set.map.len(),
+        set.query.len(),
+        rc.clone(),
+    );
+    let nq = set.query.len();
+    let seed = cfg.eval.rotation_seed;
+
+    // Hand-crafted baselines on the 120 × 40 images.
+    let map_grids = set
+        .map
+        .par_iter()
+        .enumerate()
+        .map(|(i, r)| scan_context_grid("map", i, r, 0))
+        .collect::<Result<Vec<_>>>()?;
+    let sc = ScanContextIndex::new(&map_grids, cfg.eval.scan_context.clone())?;
+    let sc_shifts = random_column_shifts(nq, SECTORS, seed);
+    for rotation in [QueryRotation::None, QueryRotation::Random] {
+        let queries = set
+            .query
+            .par_iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let s = if rotation == QueryRotation::Random {
+                    sc_shifts[i]
+                } else {
+                    0
+                };
+                scan_context_grid("query", i, r, s)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        report.push(
+            "Ring key",
+            rotation,
+            eval.evaluate_rankings(&sc.ring_key_rankings(&queries, rc.max_n)?)?,
+        )?;
+        report.push(
+            "ScanContext",
+            rotation,
+            eval.evaluate_rankings(&sc.rankings(&queries, rc.max_n)?)?,
+        )?;
+    }
+
+    // RadarLoc.
+    let dim = enc.model.descriptor_dim();
+    let map = DescriptorIndex::new(Descriptors::new(
+        "map descriptors",
+        descriptors(enc, &set.map, None, cfg)?,
+        dim,
+    )?)?;
+    let net_shifts = random_column_shifts(nq, cfg.input.width, seed.wrapping_add(1));
+    for rotation in [QueryRotation::None, QueryRotation::Random] {
+        let shifts = (rotation == QueryRotation::Random).then_some(net_shifts.as_slice());
+        let q = Descriptors::new(
+            "query descriptors",
+            descriptors(enc, &set.query, shifts, cfg)?,
+            dim,
+        )?;
+        report.push("RadarLoc", rotation, eval.evaluate_descriptors(&map, &q)?)?;
+    }
+    log::info!(
+        "evaluated {} {} ({} map, {} queries) in {:.1} s",
+        kind.name(),
+        set.name,
+        set.map.len(),
+        nq,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(report)
+}
+
+fn recall_table(sets: &[EvaluationReport]) -> Vec<Recall1> {
+    sets.iter()
+        .flat_map(|s| {
+            s.methods.iter().map(|m| Recall1 {
+                set: s.set.clone(),
+                method: m.method.clone(),
+                rotation: m.rotation,
+                at_5m: m.result.recall_at(5.0, 1),
+                at_10m: m.result.recall_at(10.0, 1),
+            })
+        })
+        .collect()
+}
+
+fn write_reports(dir: &Path, report: &TrainRadarReport, cfg: &TrainRadarConfig) -> Result<()> {
+    let json_path = dir.join("report.json");
+    crate::prepare::write_json_atomic(&json_path, report)?;
+    let mut md = String::from("# train-radar\n\n");
+    md.push_str(&format!(
+        "Data: `{}`; {} training readings; {} epochs; training {:.0} s, evaluation {:.0} s.\n\n",
+        report.data_root.display(),
+        report.train_readings,
+        report.epochs,
+        report.seconds_train,
+        report.seconds_eval
+    ));
+    if !report.sets.is_empty() {
+        md.push_str("## Recall@1 (Table 2 layout)\n\n");
+        md.push_str(&table2_markdown(&report.sets)?);
+        md.push('\n');
+        for s in &report.sets {
+            md.push_str(&format!(
+                "\n## {} ({}): {} map, {} queries, {} evaluated\n\n",
+                s.set,
+                s.dataset,
+                s.num_map,
+                s.num_queries,
+                s.num_evaluated().unwrap_or(0)
+            ));
+            md.push_str(&s.recall_markdown());
+            md.push('\n');
+            for radius in &cfg.eval.recall.radii_m {
+                let png = recall_plot_png(s, *radius, &cfg.eval.plot)?;
+                let name = format!("recall_{}_{}m.png", s.set.to_lowercase(), radius);
+                write_atomic(&dir.join(&name), &png)?;
+                md.push_str(&format!("\n![Recall@N {} {radius} m]({name})\n", s.set));
+            }
+        }
+    }
+    write_atomic(&dir.join("report.md"), md.as_bytes())
+}
+
+/// `YYYYMMDD-HHMMSS` in UTC.
+fn utc_stamp() -> String {
+    let secs = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        (rem % 3600) / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_stamp_has_the_layout() {
+        let s = utc_stamp();
+        assert_eq!(s.len(), 15, "{s}");
+        assert_eq!(&s[8..9], "-");
+        assert!(s[..4].parse::<u32>().unwrap() >= 2024);
+    }
+
+    #[test]
+    fn config_rejects_bad_input_sizes() {
+        let mut c = TrainRadarConfig::default();
+        c.validate().unwrap();
+        c.input.width = 100;
+        assert!(c.validate().unwrap_err().to_string().contains("[input]"));
+        let mut c = TrainRadarConfig::default();
+        c.input = InputConfig {
+            width: 768,
+            height: 128,
+        };
+        assert!(c.validate().is_err());
+    }
+}

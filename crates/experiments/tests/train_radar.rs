@@ -1,0 +1,202 @@
+//! `train-radar` end to end on tiny synthetic data: generation, preparation, 2 epochs of
+//! training, evaluation on every set, run folder contents, and a resume to 3 epochs.
+
+use std::path::Path;
+
+use radarloc_datasets::TupleConfig;
+use radarloc_experiments::config::load_toml_or_default;
+use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
+use radarloc_experiments::train_radar::{run, InputConfig, TrainRadarConfig, TrainRadarRequest};
+use radarloc_metric::{BatchSamplerConfig, EpochRecord};
+use radarloc_radar_net::RadarLocConfig;
+use radarloc_retrieval::{EvaluationReport, QueryRotation};
+
+fn tiny_config() -> TrainRadarConfig {
+    let mut c = TrainRadarConfig::default();
+    c.model = RadarLocConfig {
+        planes: [8, 16, 16, 32],
+        conv0_channels: 8,
+        fpn_channels: 32,
+        ..RadarLocConfig::default()
+    };
+    c.input = InputConfig {
+        width: 64,
+        height: 32,
+    };
+    c.train.epochs = 2;
+    c.train.seed = 5;
+    c.train.progress = false;
+    c.train.sampler = BatchSamplerConfig {
+        batch_size: 8,
+        batch_size_limit: 8,
+        ..BatchSamplerConfig::default()
+    };
+    c.train.val_batch_size = 8;
+    c.train.val_max_batches = 2;
+    c.eval.batch_size = 8;
+    // The tiny Sejong training stretch is a few tens of metres long: smaller radii leave
+    // room for batches of pairs that are negatives of each other.
+    c.prepare.tuples = TupleConfig {
+        positive_radius_m: 2.0,
+        non_negative_radius_m: 5.0,
+    };
+    c
+}
+
+fn lines(path: &Path) -> Vec<EpochRecord> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn train_radar_runs_end_to_end_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let synth = SynthConfig {
+        // Sejong (training split + test regions) and the RobotCar-format set: the other
+        // MulRan presets go through the same code as Sejong's evaluation set.
+        presets: vec![Preset::Sejong, Preset::Robotcar],
+        scale: Scale::Tiny,
+        sensors: Sensors::parse("radar").unwrap(),
+        ..SynthConfig::default()
+    };
+    ensure_synthetic(&synth, &data).unwrap();
+    let run_dir = tmp.path().join("run");
+    let cfg = tiny_config();
+    let req = TrainRadarRequest {
+        config: cfg.clone(),
+        data_root: Some(data.clone()),
+        repo_root: tmp.path().to_path_buf(),
+        run_dir: Some(run_dir.clone()),
+        resume: None,
+    };
+    let report = run(&req).unwrap();
+
+    // Run folder.
+    for f in [
+        "config.toml",
+        "metrics.jsonl",
+        "checkpoint.safetensors",
+        "weights.safetensors",
+        "report.json",
+        "report.md",
+    ] {
+        assert!(run_dir.join(f).is_file(), "{f} missing");
+    }
+    let back: TrainRadarConfig = load_toml_or_default(Some(&run_dir.join("config.toml"))).unwrap();
+    assert_eq!(back, cfg);
+    let recs = lines(&run_dir.join("metrics.jsonl"));
+    assert_eq!(recs.iter().map(|r| r.epoch).collect::<Vec<_>>(), vec![0, 1]);
+    assert!(recs
+        .iter()
+        .all(|r| r.train.batches > 0 && r.train.loss.is_finite() && r.train.triplets > 0));
+    assert!(
+        report.train_readings > 8,
+        "{} training readings",
+        report.train_readings
+    );
+    assert_eq!(report.epochs, 2);
+
+    // Every evaluation set, with the three methods and both rotation variants.
+    let names: Vec<&str> = report.sets.iter().map(|s| s.set.as_str()).collect();
+    for want in ["Sejong"] {
+        assert!(
+            names.iter().any(|n| n.eq_ignore_ascii_case(want)),
+            "{want} not evaluated: {names:?}"
+        );
+    }
+    assert!(
+        report.sets.iter().any(|s| s.dataset == "robotcar"),
+        "no RobotCar set: {names:?}"
+    );
+    for s in &report.sets {
+        assert_eq!(s.methods.len(), 6, "{}", s.set);
+        assert!(
+            s.num_evaluated().unwrap() > 0,
+            "{}: no evaluable query",
+            s.set
+        );
+        for m in &s.methods {
+            for radius in [5.0, 10.0] {
+                let r1 = m.result.recall_at(radius, 1).unwrap();
+                let r25 = m.result.recall_at(radius, 25).unwrap();
+                assert!(
+                    (0.0..=1.0).contains(&r1) && r1 <= r25,
+                    "{} {}: {r1} {r25}",
+                    s.set,
+                    m.method
+                );
+            }
+        }
+        // ScanContext is rotation invariant by construction: both variants agree closely.
+        let sc = |rot| {
+            s.methods
+                .iter()
+                .find(|m| m.method == "ScanContext" && m.rotation == rot)
+                .unwrap()
+                .result
+                .recall_at(10.0, 1)
+                .unwrap()
+        };
+        assert!(
+            (sc(QueryRotation::None) - sc(QueryRotation::Random)).abs() <= 0.15,
+            "{}",
+            s.set
+        );
+        let png = run_dir.join(format!("recall_{}_5m.png", s.set.to_lowercase()));
+        assert!(
+            std::fs::metadata(&png).unwrap().len() > 1000,
+            "{}",
+            png.display()
+        );
+    }
+    assert_eq!(report.recall_at_1.len(), report.sets.len() * 6);
+    let json = std::fs::read_to_string(run_dir.join("report.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let first: EvaluationReport = serde_json::from_value(v["sets"][0].clone()).unwrap();
+    assert_eq!(first, report.sets[0]);
+    let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("| RadarLoc |") && md.contains("ScanContext") && md.contains("Ring key"),
+        "{md}"
+    );
+    assert!(md.contains("random rotation"));
+
+    // Starting a new run in the same folder is refused.
+    assert!(run(&req).unwrap_err().to_string().contains("--resume"));
+
+    // Resume to 3 epochs: one more epoch, metrics continue.
+    let mut cfg3 = cfg.clone();
+    cfg3.train.epochs = 3;
+    let resumed = run(&TrainRadarRequest {
+        config: cfg3,
+        resume: Some(run_dir.clone()),
+        run_dir: None,
+        ..req.clone()
+    })
+    .unwrap();
+    assert_eq!(resumed.epochs, 3);
+    let recs3 = lines(&run_dir.join("metrics.jsonl"));
+    assert_eq!(
+        recs3.iter().map(|r| r.epoch).collect::<Vec<_>>(),
+        vec![0, 1, 2]
+    );
+    assert_eq!(recs3[..2], recs[..]);
+}
+
+#[test]
+fn missing_data_root_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let req = TrainRadarRequest {
+        config: tiny_config(),
+        data_root: Some(tmp.path().join("nowhere")),
+        repo_root: tmp.path().to_path_buf(),
+        run_dir: Some(tmp.path().join("run")),
+        resume: None,
+    };
+    let err = run(&req).unwrap_err().to_string();
+    assert!(err.contains("nowhere") && err.contains("MulRan"), "{err}");
+}
