@@ -118,6 +118,7 @@ pub fn recall_plot_png(
                 .map(|(i, &r)| ((i + 1) as f64, r))
                 .collect();
             let style = colour.stroke_width(3);
+            let dashed = *rotation == QueryRotation::Random;
             let series = match rotation {
                 QueryRotation::None => chart
                     .draw_series(LineSeries::new(points.clone(), style))
@@ -126,9 +127,13 @@ pub fn recall_plot_png(
                     .draw_series(DashedLineSeries::new(points.clone(), 10, 6, style))
                     .map_err(plot_err)?,
             };
-            series
-                .label(label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+            series.label(label.clone()).legend(move |(x, y)| {
+                // Two segments (relative to the anchor): joined when solid, a gap when dashed.
+                let (end, start) = if dashed { (9, 15) } else { (12, 12) };
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(0, 0), (end, 0)], style)
+                    + PathElement::new(vec![(start, 0), (24, 0)], style)
+            });
             chart
                 .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
                 .map_err(plot_err)?;
