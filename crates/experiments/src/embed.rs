@@ -1,1 +1,460 @@
-//! `embed` experiment (not built yet).
+//! `embed`: RadarLoc descriptors (eval mode) for a folder of downsampled scans or for a
+//! tensor of already-normalised inputs, written as `.npy` or `.safetensors`.
+//!
+//! Images: every `*.png` in the folder (sorted by file name), each 128 range rows × 384
+//! azimuth columns, 8-bit; normalised as `(v / 255 − mean) / std` (mean 0.031, std 0.048).
+//! The row order of the output is written beside it, one file name per line, to
+//! `<OUT>.names.txt`.
+//!
+//! Tensor: the tensor named `x` (or the only tensor) of a safetensors file, shape
+//! `(B, 1, 128, 384)`, any float dtype (computed in f32).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+pub use radarloc_polar::NormalizeConfig;
+use radarloc_polar::{normalize, read_downsampled};
+use radarloc_radar_net::candle_core::{DType, Device, Tensor};
+use radarloc_radar_net::weights::load_radarloc;
+use radarloc_radar_net::{RadarLoc, RadarNetError};
+pub use radarloc_radar_net::{RadarLocConfig, RadarLocVariant};
+
+use crate::error::{ExperimentError, Result};
+
+/// Input height (range rows) the network is run at.
+pub const INPUT_HEIGHT: usize = 128;
+/// Input width (azimuth columns).
+pub const INPUT_WIDTH: usize = 384;
+
+/// What to embed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EmbedInput {
+    /// A folder of downsampled 384 × 128 PNG scans.
+    Images(PathBuf),
+    /// A safetensors file holding `x` (or a single tensor) of shape (B, 1, 128, 384).
+    Tensor(PathBuf),
+}
+
+/// Options of [`embed_radar`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmbedOptions {
+    /// Weights: PyTorch `.pth`/`.pt` state dict or `.safetensors`.
+    pub weights: PathBuf,
+    /// Images or tensor.
+    pub input: EmbedInput,
+    /// Output `.npy` or `.safetensors` (tensor `descriptors`, shape (N, 256), f32).
+    pub out: PathBuf,
+    /// Scans per forward pass.
+    pub batch_size: usize,
+    /// Network architecture.
+    pub network: RadarLocConfig,
+    /// Image normalisation (images only).
+    pub normalize: NormalizeConfig,
+}
+
+/// What [`embed_radar`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmbedSummary {
+    /// Descriptors computed.
+    pub count: usize,
+    /// Descriptor length.
+    pub dim: usize,
+    /// Descriptor file.
+    pub out: PathBuf,
+    /// Row-order file (images only).
+    pub names: Option<PathBuf>,
+}
+
+fn net_err(e: RadarNetError) -> ExperimentError {
+    ExperimentError::Invalid(e.to_string())
+}
+
+fn candle_err(
+    what: &Path,
+) -> impl Fn(radarloc_radar_net::candle_core::Error) -> ExperimentError + '_ {
+    move |e| ExperimentError::Invalid(format!("{}: {e}", what.display()))
+}
+
+/// Output format from the extension.
+enum OutFormat {
+    Npy,
+    Safetensors,
+}
+
+fn out_format(out: &Path) -> Result<OutFormat> {
+    match out
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("npy") => Ok(OutFormat::Npy),
+        Some("safetensors") => Ok(OutFormat::Safetensors),
+        _ => Err(ExperimentError::Invalid(format!(
+            "{}: output must end in .npy or .safetensors",
+            out.display()
+        ))),
+    }
+}
+
+/// Sorted `*.png` files of `dir`.
+fn list_pngs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(dir).map_err(|e| ExperimentError::io(dir, e))?;
+    let mut files = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|e| ExperimentError::io(dir, e))?.path();
+        if path.is_file()
+            && path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+        {
+            files.push(path);
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        return Err(ExperimentError::Invalid(format!(
+            "{}: no .png scans found",
+            dir.display()
+        )));
+    }
+    Ok(files)
+}
+
+/// Reads and normalises one batch of scans into a (B, 1, 128, 384) f32 tensor.
+fn image_batch(files: &[PathBuf], norm: &NormalizeConfig) -> Result<Tensor> {
+    let mut data = Vec::with_capacity(files.len() * INPUT_HEIGHT * INPUT_WIDTH);
+    for f in files {
+        let img = read_downsampled(f, INPUT_WIDTH, INPUT_HEIGHT)?;
+        data.extend_from_slice(normalize(&img, norm)?.data());
+    }
+    let shape = (files.len(), 1, INPUT_HEIGHT, INPUT_WIDTH);
+    Tensor::from_vec(data, shape, &Device::Cpu).map_err(candle_err(Path::new("image batch")))
+}
+
+/// The input tensor of a safetensors file: `x`, or the only tensor; checked for shape
+/// (B, 1, 128, 384) and finite values, converted to f32.
+pub fn read_input_tensor(path: &Path) -> Result<Tensor> {
+    let mut map = radarloc_radar_net::candle_core::safetensors::load(path, &Device::Cpu)
+        .map_err(candle_err(path))?;
+    let x = match map.remove("x") {
+        Some(x) => x,
+        None if map.len() == 1 => map
+            .into_values()
+            .next()
+            .ok_or_else(|| ExperimentError::Invalid("unreachable".into()))?,
+        None => {
+            let mut names: Vec<_> = map.keys().cloned().collect();
+            names.sort();
+            return Err(ExperimentError::Invalid(format!(
+                "{}: no tensor named `x` and not exactly one tensor (found {names:?})",
+                path.display()
+            )));
+        }
+    };
+    let dims = x.dims().to_vec();
+    if !matches!(dims.as_slice(), &[b, 1, INPUT_HEIGHT, INPUT_WIDTH] if b > 0) {
+        return Err(ExperimentError::Invalid(format!(
+            "{}: input tensor has shape {dims:?}, expected (B, 1, {INPUT_HEIGHT}, {INPUT_WIDTH}) with B > 0",
+            path.display()
+        )));
+    }
+    if !x.dtype().is_float() {
+        return Err(ExperimentError::Invalid(format!(
+            "{}: input tensor has dtype {:?}, expected a float",
+            path.display(),
+            x.dtype()
+        )));
+    }
+    let x = x.to_dtype(DType::F32).map_err(candle_err(path))?;
+    let flat = x
+        .flatten_all()
+        .and_then(|t| t.to_vec1::<f32>())
+        .map_err(candle_err(path))?;
+    if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
+        let per = INPUT_HEIGHT * INPUT_WIDTH;
+        return Err(ExperimentError::Invalid(format!(
+            "{}: input tensor holds a non-finite value ({}) at batch {}, row {}, column {}",
+            path.display(),
+            flat[i],
+            i / per,
+            (i % per) / INPUT_WIDTH,
+            i % INPUT_WIDTH
+        )));
+    }
+    Ok(x)
+}
+
+fn write_descriptors(out: &Path, desc: &Tensor) -> Result<()> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
+    }
+    match out_format(out)? {
+        OutFormat::Npy => desc.write_npy(out).map_err(candle_err(out)),
+        OutFormat::Safetensors => {
+            let map = HashMap::from([("descriptors".to_string(), desc.clone())]);
+            radarloc_radar_net::candle_core::safetensors::save(&map, out).map_err(candle_err(out))
+        }
+    }
+}
+
+fn descriptors(net: &RadarLoc, x: &Tensor) -> Result<Tensor> {
+    net.forward_t(x, false).map_err(net_err)
+}
+
+/// Computes RadarLoc descriptors in eval mode and writes them to `options.out`.
+pub fn embed_radar(options: &EmbedOptions) -> Result<EmbedSummary> {
+    out_format(&options.out)?;
+    if options.batch_size == 0 {
+        return Err(ExperimentError::Invalid(
+            "batch size must be at least 1".into(),
+        ));
+    }
+    options.normalize.validate()?;
+    let net = load_radarloc(&options.weights, &options.network, DType::F32, &Device::Cpu)
+        .map_err(net_err)?;
+    let (desc, names) = match &options.input {
+        EmbedInput::Tensor(path) => {
+            let x = read_input_tensor(path)?;
+            let b = x.dim(0).map_err(candle_err(path))?;
+            let mut parts = Vec::new();
+            for start in (0..b).step_by(options.batch_size) {
+                let n = options.batch_size.min(b - start);
+                let xb = x.narrow(0, start, n).map_err(candle_err(path))?;
+                parts.push(descriptors(&net, &xb)?);
+            }
+            (Tensor::cat(&parts, 0).map_err(candle_err(path))?, None)
+        }
+        EmbedInput::Images(dir) => {
+            let files = list_pngs(dir)?;
+            let mut parts = Vec::new();
+            for chunk in files.chunks(options.batch_size) {
+                parts.push(descriptors(&net, &image_batch(chunk, &options.normalize)?)?);
+                log::debug!(
+                    "embedded {} / {} scans",
+                    parts.len() * options.batch_size,
+                    files.len()
+                );
+            }
+            (
+                Tensor::cat(&parts, 0).map_err(candle_err(dir))?,
+                Some(files),
+            )
+        }
+    };
+    write_descriptors(&options.out, &desc)?;
+    let names_path = match names {
+        Some(files) => {
+            let mut p = options.out.clone().into_os_string();
+            p.push(".names.txt");
+            let p = PathBuf::from(p);
+            let text: String = files
+                .iter()
+                .map(|f| {
+                    format!(
+                        "{}\n",
+                        f.file_name()
+                            .map(|n| n.to_string_lossy())
+                            .unwrap_or_default()
+                    )
+                })
+                .collect();
+            std::fs::write(&p, text).map_err(|e| ExperimentError::io(&p, e))?;
+            Some(p)
+        }
+        None => None,
+    };
+    let (count, dim) = desc.dims2().map_err(candle_err(&options.out))?;
+    Ok(EmbedSummary {
+        count,
+        dim,
+        out: options.out.clone(),
+        names: names_path,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anyhow::Context;
+
+    fn fixtures() -> Option<PathBuf> {
+        let dir = PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../../shared/fixtures"
+        ));
+        if dir.join("torch/radarloc_random.safetensors").is_file() {
+            Some(dir)
+        } else {
+            eprintln!(
+                "embed tests: skipped, fixture folder {} is absent",
+                dir.display()
+            );
+            None
+        }
+    }
+
+    fn options(fx: &Path, input: EmbedInput, out: PathBuf) -> EmbedOptions {
+        EmbedOptions {
+            weights: fx.join("torch/radarloc_random.safetensors"),
+            input,
+            out,
+            batch_size: 3,
+            network: RadarLocConfig::default(),
+            normalize: NormalizeConfig::default(),
+        }
+    }
+
+    fn desc_eval(fx: &Path) -> anyhow::Result<Tensor> {
+        let out = radarloc_radar_net::candle_core::safetensors::load(
+            fx.join("torch/outputs.safetensors"),
+            &Device::Cpu,
+        )?;
+        out.get("desc_eval").cloned().context("desc_eval")
+    }
+
+    fn rel_to_max(a: &Tensor, b: &Tensor) -> anyhow::Result<f64> {
+        let d = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()? as f64;
+        let m = b.abs()?.max_all()?.to_scalar::<f32>()? as f64;
+        Ok(d / m)
+    }
+
+    #[test]
+    fn tensor_input_reproduces_pytorch_descriptors() -> anyhow::Result<()> {
+        let Some(fx) = fixtures() else { return Ok(()) };
+        let tmp = tempfile::tempdir()?;
+        for out in [
+            tmp.path().join("d.npy"),
+            tmp.path().join("sub/d.safetensors"),
+        ] {
+            let opts = options(
+                &fx,
+                EmbedInput::Tensor(fx.join("torch/inputs.safetensors")),
+                out.clone(),
+            );
+            let s = embed_radar(&opts)?;
+            assert_eq!((s.count, s.dim), (4, 256));
+            let got = if out.extension().is_some_and(|e| e == "npy") {
+                Tensor::read_npy(&out)?
+            } else {
+                radarloc_radar_net::candle_core::safetensors::load(&out, &Device::Cpu)?
+                    .remove("descriptors")
+                    .context("descriptors")?
+            };
+            let r = rel_to_max(&got, &desc_eval(&fx)?)?;
+            eprintln!(
+                "{}: rel_to_max vs PyTorch desc_eval = {r:.2e}",
+                out.display()
+            );
+            assert!(r <= 1e-5, "{r}");
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn image_folder_reproduces_pytorch_descriptors() -> anyhow::Result<()> {
+        let Some(fx) = fixtures() else { return Ok(()) };
+        let tmp = tempfile::tempdir()?;
+        let scans = tmp.path().join("polar_384_128");
+        std::fs::create_dir(&scans)?;
+        // names sort as fixture x[0] (MulRan) then x[1] (RobotCar)
+        std::fs::copy(
+            fx.join("opencv/mulran_1567410201812840928_384x128.png"),
+            scans.join("a.png"),
+        )?;
+        std::fs::copy(
+            fx.join("opencv/robotcar_1547131046353776_384x128.png"),
+            scans.join("b.png"),
+        )?;
+        std::fs::write(scans.join("notes.txt"), "not a scan")?;
+        let out = tmp.path().join("desc.npy");
+        let mut opts = options(&fx, EmbedInput::Images(scans), out.clone());
+        opts.batch_size = 1;
+        let s = embed_radar(&opts)?;
+        assert_eq!((s.count, s.dim), (2, 256));
+        assert_eq!(
+            std::fs::read_to_string(s.names.context("names")?)?,
+            "a.png\nb.png\n"
+        );
+        let got = Tensor::read_npy(&out)?;
+        let want = desc_eval(&fx)?.narrow(0, 0, 2)?;
+        let r = rel_to_max(&got, &want)?;
+        eprintln!("images: rel_to_max vs PyTorch desc_eval[0..2] = {r:.2e}");
+        assert!(r <= 1e-5, "{r}");
+        Ok(())
+    }
+
+    #[test]
+    fn bad_inputs_give_errors_naming_the_file() -> anyhow::Result<()> {
+        let Some(fx) = fixtures() else { return Ok(()) };
+        let tmp = tempfile::tempdir()?;
+        let t = tmp.path();
+        let msg = |opts: &EmbedOptions| {
+            embed_radar(opts)
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default()
+        };
+
+        let wrong_ext = options(
+            &fx,
+            EmbedInput::Tensor(fx.join("torch/inputs.safetensors")),
+            t.join("d.csv"),
+        );
+        assert!(
+            msg(&wrong_ext).contains(".npy or .safetensors"),
+            "{}",
+            msg(&wrong_ext)
+        );
+
+        std::fs::create_dir(t.join("empty"))?;
+        let empty = options(&fx, EmbedInput::Images(t.join("empty")), t.join("d.npy"));
+        assert!(msg(&empty).contains("no .png scans"), "{}", msg(&empty));
+
+        std::fs::create_dir(t.join("small"))?;
+        std::fs::copy(
+            fx.join("opencv/mulran_1567410201812840928_120x40.png"),
+            t.join("small/x.png"),
+        )?;
+        let small = options(&fx, EmbedInput::Images(t.join("small")), t.join("d.npy"));
+        assert!(msg(&small).contains("x.png"), "{}", msg(&small));
+
+        let shape = Tensor::zeros((2, 1, 64, 384), DType::F32, &Device::Cpu)?;
+        shape.save_safetensors("x", t.join("shape.safetensors"))?;
+        let bad_shape = options(
+            &fx,
+            EmbedInput::Tensor(t.join("shape.safetensors")),
+            t.join("d.npy"),
+        );
+        assert!(
+            msg(&bad_shape).contains("[2, 1, 64, 384]"),
+            "{}",
+            msg(&bad_shape)
+        );
+
+        let mut v = vec![0f32; INPUT_HEIGHT * INPUT_WIDTH];
+        v[5 * INPUT_WIDTH + 7] = f32::NAN;
+        Tensor::from_vec(v, (1, 1, INPUT_HEIGHT, INPUT_WIDTH), &Device::Cpu)?
+            .save_safetensors("img", t.join("nan.safetensors"))?;
+        let nan = options(
+            &fx,
+            EmbedInput::Tensor(t.join("nan.safetensors")),
+            t.join("d.npy"),
+        );
+        assert!(msg(&nan).contains("row 5, column 7"), "{}", msg(&nan));
+
+        let mut no_weights = options(
+            &fx,
+            EmbedInput::Tensor(fx.join("torch/inputs.safetensors")),
+            t.join("d.npy"),
+        );
+        no_weights.weights = t.join("missing.pth");
+        assert!(
+            msg(&no_weights).contains("missing.pth"),
+            "{}",
+            msg(&no_weights)
+        );
+        assert!(!t.join("d.npy").exists());
+        Ok(())
+    }
+}

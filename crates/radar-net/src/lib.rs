@@ -11,6 +11,9 @@
 //! Input: `(B, 1, H, W)` normalised polar images, H = range rows, W = azimuth columns
 //! (128 × 384 in the paper); H and W must be multiples of 32.
 
+/// The candle version this crate is built on, for callers that only need tensors.
+pub use candle_core;
+
 mod config;
 mod error;
 pub mod kernels;

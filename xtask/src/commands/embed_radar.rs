@@ -1,9 +1,66 @@
-//! `cargo xtask embed-radar`: not built yet (issue 5, radar network).
+//! `cargo xtask embed-radar --weights W (--images DIR | --tensor X.safetensors) --out OUT`:
+//! RadarLoc descriptors in eval mode.
+
+use std::path::PathBuf;
+
+use radarloc_experiments::embed::{embed_radar, EmbedInput, EmbedOptions};
+use radarloc_experiments::embed::{NormalizeConfig, RadarLocConfig, RadarLocVariant};
 
 /// Arguments of `embed-radar`.
 #[derive(clap::Args)]
-pub struct Args {}
+#[command(group(clap::ArgGroup::new("input").required(true).args(["images", "tensor"])))]
+pub struct Args {
+    /// Weights: a PyTorch state dict (.pth / .pt) or .safetensors with the published keys.
+    #[arg(long)]
+    weights: PathBuf,
+    /// Folder of downsampled scans (*.png, 384 azimuths × 128 range bins, 8-bit).
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// Safetensors file with the normalised input `x` (or its only tensor), shape (B, 1, 128, 384).
+    #[arg(long)]
+    tensor: Option<PathBuf>,
+    /// Output descriptors, (N, 256) f32: .npy or .safetensors (tensor `descriptors`).
+    #[arg(long)]
+    out: PathBuf,
+    /// Scans per forward pass.
+    #[arg(long, default_value_t = 32)]
+    batch_size: usize,
+    /// Architecture: the published code's, or the paper's (ECA after each block).
+    #[arg(long, value_parser = ["published", "paper"], default_value = "published")]
+    variant: String,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`cargo xtask embed-radar` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let input = match (args.images, args.tensor) {
+        (Some(dir), None) => EmbedInput::Images(dir),
+        (None, Some(t)) => EmbedInput::Tensor(t),
+        _ => anyhow::bail!("give exactly one of --images and --tensor"),
+    };
+    let variant = if args.variant == "paper" {
+        RadarLocVariant::Paper
+    } else {
+        RadarLocVariant::Published
+    };
+    let options = EmbedOptions {
+        weights: args.weights,
+        input,
+        out: args.out,
+        batch_size: args.batch_size,
+        network: RadarLocConfig {
+            variant,
+            ..RadarLocConfig::default()
+        },
+        normalize: NormalizeConfig::default(),
+    };
+    let s = embed_radar(&options)?;
+    log::info!(
+        "{} descriptors of length {} → {}",
+        s.count,
+        s.dim,
+        s.out.display()
+    );
+    if let Some(names) = s.names {
+        log::info!("row order → {}", names.display());
+    }
+    Ok(())
 }
