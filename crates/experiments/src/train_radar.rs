@@ -125,8 +125,9 @@ impl Default for RadarEvalConfig {
     }
 }
 
-/// Configuration of `train-radar` (paper defaults; `configs/radarloc.toml`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Configuration of `train-radar` (paper defaults, every section's own `Default`;
+/// `configs/radarloc.toml`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainRadarConfig {
     /// Network.
@@ -147,22 +148,6 @@ pub struct TrainRadarConfig {
     pub synthetic: SyntheticConfig,
     /// Use at most this many training readings (0: all), taken evenly along the list.
     pub max_train_readings: usize,
-}
-
-impl Default for TrainRadarConfig {
-    fn default() -> Self {
-        Self {
-            model: RadarLocConfig::default(),
-            train: TrainerConfig::default(),
-            augment: RadarAugmentConfig::default(),
-            normalize: NormalizeConfig::default(),
-            input: InputConfig::default(),
-            prepare: PrepareConfig::default(),
-            eval: RadarEvalConfig::default(),
-            synthetic: SyntheticConfig::default(),
-            max_train_readings: 0,
-        }
-    }
 }
 
 impl TrainRadarConfig {
@@ -902,10 +887,12 @@ mod tests {
         c.validate().unwrap();
         c.input.width = 100;
         assert!(c.validate().unwrap_err().to_string().contains("[input]"));
-        let mut c = TrainRadarConfig::default();
-        c.input = InputConfig {
-            width: 768,
-            height: 128,
+        let c = TrainRadarConfig {
+            input: InputConfig {
+                width: 768,
+                height: 128,
+            },
+            ..TrainRadarConfig::default()
         };
         assert!(c.validate().is_err());
     }

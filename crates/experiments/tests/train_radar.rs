@@ -12,16 +12,18 @@ use radarloc_radar_net::RadarLocConfig;
 use radarloc_retrieval::{EvaluationReport, QueryRotation};
 
 fn tiny_config() -> TrainRadarConfig {
-    let mut c = TrainRadarConfig::default();
-    c.model = RadarLocConfig {
-        planes: [8, 16, 16, 32],
-        conv0_channels: 8,
-        fpn_channels: 32,
-        ..RadarLocConfig::default()
-    };
-    c.input = InputConfig {
-        width: 64,
-        height: 32,
+    let mut c = TrainRadarConfig {
+        model: RadarLocConfig {
+            planes: [8, 16, 16, 32],
+            conv0_channels: 8,
+            fpn_channels: 32,
+            ..RadarLocConfig::default()
+        },
+        input: InputConfig {
+            width: 64,
+            height: 32,
+        },
+        ..TrainRadarConfig::default()
     };
     c.train.epochs = 2;
     c.train.seed = 5;
