@@ -66,10 +66,17 @@ pub fn run(cfg: &SynthConfig, out: &Path) -> radarloc_sim::Result<Manifest> {
 pub fn ensure_synthetic(cfg: &SynthConfig, out: &Path) -> radarloc_sim::Result<Manifest> {
     if let Some(m) = Manifest::read(out)? {
         if m.satisfies(cfg) {
-            log::info!("synthetic data in {} are up to date ({})", out.display(), radarloc_sim::MANIFEST_FILE);
+            log::info!(
+                "synthetic data in {} are up to date ({})",
+                out.display(),
+                radarloc_sim::MANIFEST_FILE
+            );
             return Ok(m);
         }
-        log::info!("synthetic data in {} do not match the request: regenerating", out.display());
+        log::info!(
+            "synthetic data in {} do not match the request: regenerating",
+            out.display()
+        );
     }
     run(cfg, out)
 }
@@ -93,7 +100,10 @@ mod tests {
         let t0 = std::fs::metadata(&manifest).unwrap().modified().unwrap();
         let again = ensure_synthetic(&cfg, dir.path()).unwrap();
         assert_eq!(again, m);
-        assert_eq!(std::fs::metadata(&manifest).unwrap().modified().unwrap(), t0);
+        assert_eq!(
+            std::fs::metadata(&manifest).unwrap().modified().unwrap(),
+            t0
+        );
         // Another seed does not match: regenerated.
         let other = SynthConfig { seed: 5, ..cfg };
         assert_eq!(ensure_synthetic(&other, dir.path()).unwrap().seed, 5);

@@ -242,9 +242,9 @@ impl Default for RadarConfig {
             robotcar_bin_m: 0.0432,
             beam_width_deg: 1.8,
             sub_rays: 5,
-            reflectivity_span_db: 92.0,
-            gain_reference_m: 30.0,
-            gain_exponent: 1.2,
+            reflectivity_span_db: 106.0,
+            gain_reference_m: 40.0,
+            gain_exponent: 0.45,
             noise_scale: 4.0,
             ring_bins: 5,
             ring_fade_bins: 5,
@@ -388,7 +388,8 @@ impl SynthConfig {
             if !(l.fov_up_deg > l.fov_down_deg && l.max_range_m > 0.0 && l.sweep_s > 0.0) {
                 return bad(field, "needs fov_up > fov_down, max_range > 0, sweep > 0");
             }
-            if !(0.0..1.0).contains(&l.dropout) || l.range_noise_m.is_nan() || l.range_noise_m < 0.0 {
+            if !(0.0..1.0).contains(&l.dropout) || l.range_noise_m.is_nan() || l.range_noise_m < 0.0
+            {
                 return bad(field, "dropout must be in [0, 1) and range noise >= 0");
             }
         }

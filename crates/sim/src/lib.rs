@@ -80,27 +80,31 @@ struct ScaleParams {
     gap_s: f64,
     lidar_stride: usize,
     stops_per_km: f64,
+    uturn_s: f64,
 }
 
 fn scale_params(scale: Scale) -> ScaleParams {
     match scale {
         Scale::Tiny => ScaleParams {
-            standstill_s: 3.0,
+            standstill_s: 2.0,
             gap_s: 2.6,
-            lidar_stride: 2,
+            lidar_stride: 5,
             stops_per_km: 0.0,
+            uturn_s: 2.0,
         },
         Scale::Small => ScaleParams {
             standstill_s: 8.0,
             gap_s: 3.0,
             lidar_stride: 10,
             stops_per_km: 0.7,
+            uturn_s: 5.0,
         },
         Scale::Paper => ScaleParams {
             standstill_s: 20.0,
             gap_s: 4.0,
             lidar_stride: 1,
             stops_per_km: 1.5,
+            uturn_s: 5.0,
         },
     }
 }
@@ -108,7 +112,10 @@ fn scale_params(scale: Scale) -> ScaleParams {
 fn mix(seed: u64, parts: &[u64]) -> u64 {
     let mut h = seed ^ 0x243F_6A88_85A3_08D3;
     for &p in parts {
-        h ^= p.wrapping_add(0x9E37_79B9_7F4A_7C15).wrapping_add(h << 6).wrapping_add(h >> 2);
+        h ^= p
+            .wrapping_add(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(h << 6)
+            .wrapping_add(h >> 2);
         h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
         h ^= h >> 31;
     }
@@ -137,7 +144,12 @@ pub fn day_plan(spec: &PresetSpec, len: f64, day: usize, scale: Scale, seed: u64
             dwell_s: rng.random_range(2.0..6.0),
         });
     }
-    let cruise = spec.cruise * if day == 0 { 1.0 } else { rng.random_range(0.85..1.15) };
+    let cruise = spec.cruise
+        * if day == 0 {
+            1.0
+        } else {
+            rng.random_range(0.85..1.15)
+        };
     DayPlan {
         pieces,
         stops,
@@ -152,7 +164,7 @@ pub fn day_plan(spec: &PresetSpec, len: f64, day: usize, scale: Scale, seed: u64
             rng.random_range(0.0..std::f64::consts::TAU),
             rng.random_range(0.0..std::f64::consts::TAU),
         ),
-        uturn_s: 5.0,
+        uturn_s: sp.uturn_s,
     }
 }
 
@@ -183,7 +195,10 @@ pub fn plan_sequence(scene: &Scene, day: usize, cfg: &SynthConfig) -> SequencePl
     let mut k = 0usize;
     while t + lsweep <= t0 + dur_ns {
         if k % sp.lidar_stride == 0 {
-            lidar_starts.push(t / 1000 * 1000 + rng.random_range(0..1000) * if spec.preset.is_robotcar() { 0 } else { 1 });
+            lidar_starts.push(
+                t / 1000 * 1000
+                    + rng.random_range(0..1000) * if spec.preset.is_robotcar() { 0 } else { 1 },
+            );
         }
         k += 1;
         t += lsweep;
@@ -195,7 +210,11 @@ pub fn plan_sequence(scene: &Scene, day: usize, cfg: &SynthConfig) -> SequencePl
     };
     let gap0 = t0 + (dur_ns as f64 * 0.62) as i64;
     let gap_ns = (gap0, gap0 + (sp.gap_s * 1e9) as i64);
-    let pose_dt: i64 = if spec.preset.is_robotcar() { 20_000_000 } else { 100_000_000 };
+    let pose_dt: i64 = if spec.preset.is_robotcar() {
+        20_000_000
+    } else {
+        100_000_000
+    };
     let mut pose_times = Vec::new();
     let mut t = t0;
     while t <= t0 + dur_ns {
@@ -223,8 +242,15 @@ pub fn day_raster(scene: &Scene, day: usize, seed: u64) -> Raster {
     let radius = 205.0;
     let mut raster = Raster::around(scene.route.points(), radius);
     let layout = scene.spec.layout_at(0.0).clone();
-    raster.fill_terrain(presets::terrain(&layout, mix(seed, &[scene.spec.preset as u64, 3])));
-    for o in presets::objects_for_day(&scene.objects, day, mix(seed, &[scene.spec.preset as u64, 4])) {
+    raster.fill_terrain(presets::terrain(
+        &layout,
+        mix(seed, &[scene.spec.preset as u64, 3]),
+    ));
+    for o in presets::objects_for_day(
+        &scene.objects,
+        day,
+        mix(seed, &[scene.spec.preset as u64, 4]),
+    ) {
         raster.add(&o);
     }
     raster
@@ -266,9 +292,7 @@ fn prepare_out(out: &Path, sequences: &[String]) -> Result<()> {
         let known = |p: &PathBuf| {
             p.file_name()
                 .and_then(|n| n.to_str())
-                .map(|n| {
-                    Preset::ALL.iter().any(|pr| pr.sequences().contains(&n)) || n == "preview"
-                })
+                .map(|n| Preset::ALL.iter().any(|pr| pr.sequences().contains(&n)) || n == "preview")
                 .unwrap_or(false)
         };
         if !entries.iter().all(known) {
@@ -428,7 +452,11 @@ fn write_sequence(
     if cfg.sensors.radar || cfg.sensors.oxford_form {
         let model = radar_model(cfg, spec.preset);
         let rday = radar_day(cfg.seed, spec.preset, plan.day);
-        let polar = if robotcar { dir.join("radar") } else { dir.join("polar") };
+        let polar = if robotcar {
+            dir.join("radar")
+        } else {
+            dir.join("polar")
+        };
         let oxford = dir.join("polar_oxford_form");
         if cfg.sensors.radar || robotcar {
             writer::create_dir(&polar)?;
@@ -476,13 +504,26 @@ fn write_sequence(
         }
     }
     let mut lidar_scans = 0;
-    let lidar_on = if robotcar { cfg.sensors.velodyne } else { cfg.sensors.lidar };
+    let lidar_on = if robotcar {
+        cfg.sensors.velodyne
+    } else {
+        cfg.sensors.lidar
+    };
     if lidar_on {
-        let lcfg = if robotcar { LidarConfig::hdl32e() } else { cfg.lidar.clone() };
+        let lcfg = if robotcar {
+            LidarConfig::hdl32e()
+        } else {
+            cfg.lidar.clone()
+        };
         let model = LidarModel::new(&lcfg);
-        let ldir = if robotcar { dir.join("velodyne_left") } else { dir.join("Ouster") };
+        let ldir = if robotcar {
+            dir.join("velodyne_left")
+        } else {
+            dir.join("Ouster")
+        };
         writer::create_dir(&ldir)?;
-        let mut drng = ChaCha8Rng::seed_from_u64(mix(cfg.seed, &[spec.preset as u64, plan.day as u64, 7]));
+        let mut drng =
+            ChaCha8Rng::seed_from_u64(mix(cfg.seed, &[spec.preset as u64, plan.day as u64, 7]));
         let lday = if plan.day == 0 {
             LidarDay {
                 noise: 1.0,
@@ -515,7 +556,8 @@ fn write_sequence(
                         cfg.seed,
                         &[spec.preset as u64, plan.day as u64, 8, k as u64],
                     ));
-                    let pts = model.render(raster, &plan.timeline, plan.t0_ns, start, lday, &mut rng);
+                    let pts =
+                        model.render(raster, &plan.timeline, plan.t0_ns, start, lday, &mut rng);
                     if robotcar {
                         writer::write_planar_bin(&path, &pts)
                     } else {

@@ -2,7 +2,7 @@
 //!
 //! Rays march through the 2.5-D [`Raster`] with a grid traversal (Amanatides–Woo): a cell
 //! stops a ray when the ray's height over the cell overlaps the cell's `[bottom, top]`
-//! (foliage and fences only with probability `atten / 255`), otherwise the ray ends on the
+//! (foliage and fences only with probability `2.5 · atten / 255`), otherwise the ray ends on the
 //! flat ground or leaves the range. Each column is cast from the pose at its own time.
 //! Points are in the sensor frame (x forward, y left, z up); no-return beams are omitted.
 
@@ -33,7 +33,11 @@ impl LidarModel {
         let n = cfg.beams;
         let elev = (0..n)
             .map(|i| {
-                let f = if n == 1 { 0.5 } else { i as f64 / (n - 1) as f64 };
+                let f = if n == 1 {
+                    0.5
+                } else {
+                    i as f64 / (n - 1) as f64
+                };
                 let e = (cfg.fov_up_deg + (cfg.fov_down_deg - cfg.fov_up_deg) * f).to_radians();
                 (e.cos() as f32, e.sin() as f32)
             })
@@ -71,9 +75,12 @@ impl LidarModel {
             let (sa, ca) = (az.sin() as f32, az.cos() as f32);
             let (sw, cw) = ((pose.yaw + az).sin() as f32, (pose.yaw + az).cos() as f32);
             for &(ce, se) in &self.elev {
-                let Some((range, refl)) =
-                    self.cast(raster, [pose.x as f32, pose.y as f32], [cw * ce, sw * ce, se], rng)
-                else {
+                let Some((range, refl)) = self.cast(
+                    raster,
+                    [pose.x as f32, pose.y as f32],
+                    [cw * ce, sw * ce, se],
+                    rng,
+                ) else {
                     continue;
                 };
                 if rng.random_bool(day.dropout.clamp(0.0, 1.0)) {
@@ -88,10 +95,20 @@ impl LidarModel {
     }
 
     /// Range and reflectivity of the first surface along `dir` (unit 3-D vector, world frame).
-    fn cast(&self, raster: &Raster, o: [f32; 2], dir: [f32; 3], rng: &mut ChaCha8Rng) -> Option<(f32, u8)> {
+    fn cast(
+        &self,
+        raster: &Raster,
+        o: [f32; 2],
+        dir: [f32; 3],
+        rng: &mut ChaCha8Rng,
+    ) -> Option<(f32, u8)> {
         let h = self.cfg.height_m as f32;
         let max_r = self.cfg.max_range_m as f32;
-        let t_ground = if dir[2] < -1e-6 { h / -dir[2] } else { f32::INFINITY };
+        let t_ground = if dir[2] < -1e-6 {
+            h / -dir[2]
+        } else {
+            f32::INFINITY
+        };
         let t_max = max_r.min(t_ground);
         let top_limit = raster.max_top;
         let org = raster.origin();
@@ -103,8 +120,16 @@ impl LidarModel {
         let hy = dir[1] / CELL_M;
         let step_x = if hx > 0.0 { 1 } else { -1 };
         let step_y = if hy > 0.0 { 1 } else { -1 };
-        let dt_x = if hx.abs() > 1e-9 { 1.0 / hx.abs() } else { f32::INFINITY };
-        let dt_y = if hy.abs() > 1e-9 { 1.0 / hy.abs() } else { f32::INFINITY };
+        let dt_x = if hx.abs() > 1e-9 {
+            1.0 / hx.abs()
+        } else {
+            f32::INFINITY
+        };
+        let dt_y = if hy.abs() > 1e-9 {
+            1.0 / hy.abs()
+        } else {
+            f32::INFINITY
+        };
         let mut next_x = if dt_x.is_infinite() {
             f32::INFINITY
         } else if hx > 0.0 {
@@ -127,7 +152,10 @@ impl LidarModel {
             if !first {
                 let cell = raster.cell_at(cx, cy);
                 if cell.top > 0 {
-                    let (zb, zt) = (cell.bottom as f32 * HEIGHT_Q - h, cell.top as f32 * HEIGHT_Q - h);
+                    let (zb, zt) = (
+                        cell.bottom as f32 * HEIGHT_Q - h,
+                        cell.top as f32 * HEIGHT_Q - h,
+                    );
                     let (z0, z1) = (t_in * dir[2], t_out * dir[2]);
                     let (lo, hi) = (z0.min(z1), z0.max(z1));
                     if hi >= zb && lo <= zt {
@@ -138,7 +166,9 @@ impl LidarModel {
                         } else {
                             zb / dir[2]
                         };
-                        if cell.atten >= 250 || rng.random::<u8>() < cell.atten {
+                        // Light is stopped more easily than radar: 2.5 × the radar attenuation.
+                        let p = (cell.atten as u32 * 5 / 2).min(255);
+                        if p >= 255 || (rng.random::<u8>() as u32) < p {
                             return Some((t_hit.max(t_in), cell.refl));
                         }
                     }
@@ -205,7 +235,17 @@ mod tests {
             ..LidarConfig::default()
         };
         let m = LidarModel::new(&cfg);
-        let pts = m.render(&raster, &tl, 0, 0, LidarDay { noise: 0.0, dropout: 0.0 }, &mut rng);
+        let pts = m.render(
+            &raster,
+            &tl,
+            0,
+            0,
+            LidarDay {
+                noise: 0.0,
+                dropout: 0.0,
+            },
+            &mut rng,
+        );
         assert!(pts.len() > 30_000 && pts.len() <= 65_536, "{}", pts.len());
         // Ground points lie 1.8 m below the sensor.
         let ground = pts.iter().filter(|p| p[2] < -1.7).count();
@@ -218,8 +258,17 @@ mod tests {
         // The wall: 20 m - 0.5 m half width + 1.75 m lane offset = 21.25 m to the left.
         let wall: Vec<_> = pts.iter().filter(|p| p[1] > 15.0 && p[2] > -1.7).collect();
         assert!(!wall.is_empty());
-        let bad: Vec<_> = wall.iter().filter(|p| (p[1] - 21.25).abs() >= 0.3).collect();
-        assert!(bad.len() * 200 < wall.len(), "{} of {}: {:?}", bad.len(), wall.len(), bad.first());
+        let bad: Vec<_> = wall
+            .iter()
+            .filter(|p| (p[1] - 21.25).abs() >= 0.3)
+            .collect();
+        assert!(
+            bad.len() * 200 < wall.len(),
+            "{} of {}: {:?}",
+            bad.len(),
+            wall.len(),
+            bad.first()
+        );
         // Nothing is above the 15 m wall top.
         assert!(pts.iter().all(|p| p[2] < 15.0 - 1.8 + 0.01));
     }

@@ -56,10 +56,12 @@ impl Manifest {
             path: path.clone(),
             source,
         })?;
-        serde_json::from_str(&text).map(Some).map_err(|e| SimError::Manifest {
-            path,
-            reason: e.to_string(),
-        })
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| SimError::Manifest {
+                path,
+                reason: e.to_string(),
+            })
     }
 
     /// Writes `dir/synth.json`.

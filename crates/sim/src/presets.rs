@@ -97,13 +97,13 @@ fn urban() -> Layout {
         pole_spacing: 32.0,
         fence_prob: 0.35,
         parking_prob: 0.4,
-        far_blocks_per_km: 45.0,
-        far_range: (45.0, 190.0),
+        far_blocks_per_km: 112.5,
+        far_range: (30.0, 195.0),
         groves_per_km: 3.0,
         side_road_spacing: (90.0, 220.0),
         clutter_per_km: 25.0,
         one_day_per_km: 3.0,
-        terrain: (55, 40),
+        terrain: (28, 28),
     }
 }
 
@@ -123,13 +123,13 @@ fn suburban() -> Layout {
         pole_spacing: 40.0,
         fence_prob: 0.3,
         parking_prob: 0.15,
-        far_blocks_per_km: 22.0,
-        far_range: (40.0, 190.0),
+        far_blocks_per_km: 55.0,
+        far_range: (30.0, 195.0),
         groves_per_km: 10.0,
         side_road_spacing: (150.0, 400.0),
         clutter_per_km: 10.0,
         one_day_per_km: 2.0,
-        terrain: (60, 45),
+        terrain: (30, 30),
     }
 }
 
@@ -149,13 +149,13 @@ fn campus() -> Layout {
         pole_spacing: 28.0,
         fence_prob: 0.25,
         parking_prob: 0.45,
-        far_blocks_per_km: 55.0,
-        far_range: (40.0, 190.0),
+        far_blocks_per_km: 137.5,
+        far_range: (30.0, 195.0),
         groves_per_km: 8.0,
         side_road_spacing: (70.0, 160.0),
         clutter_per_km: 30.0,
         one_day_per_km: 3.0,
-        terrain: (60, 45),
+        terrain: (30, 30),
     }
 }
 
@@ -175,13 +175,13 @@ fn river() -> Layout {
         pole_spacing: 30.0,
         fence_prob: 0.9,
         parking_prob: 0.0,
-        far_blocks_per_km: 4.0,
+        far_blocks_per_km: 10.0,
         far_range: (90.0, 190.0),
         groves_per_km: 3.0,
         side_road_spacing: (600.0, 900.0),
         clutter_per_km: 2.0,
         one_day_per_km: 2.0,
-        terrain: (62, 30),
+        terrain: (22, 18),
     }
 }
 
@@ -201,13 +201,13 @@ fn city() -> Layout {
         pole_spacing: 30.0,
         fence_prob: 0.15,
         parking_prob: 0.5,
-        far_blocks_per_km: 60.0,
-        far_range: (35.0, 160.0),
+        far_blocks_per_km: 150.0,
+        far_range: (30.0, 165.0),
         groves_per_km: 1.0,
         side_road_spacing: (60.0, 140.0),
         clutter_per_km: 35.0,
         one_day_per_km: 4.0,
-        terrain: (50, 35),
+        terrain: (26, 26),
     }
 }
 
@@ -254,7 +254,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
                 zones,
                 water: None,
                 bridge_spacing: 0.0,
-                tiny: (130.0, 170.0),
+                tiny: (175.0, 60.0),
                 small: (0.0, 2800.0),
                 cruise: 10.0,
                 // 2019-08-20 05:43 UTC and 2019-08-22 06:11 UTC.
@@ -288,7 +288,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, campus())],
             water: None,
             bridge_spacing: 0.0,
-            tiny: (20.0, 110.0),
+            tiny: (300.0, 50.0),
             small: (0.0, 1200.0),
             cruise: 7.0,
             // 2019-06-20 and 2019-06-22.
@@ -315,7 +315,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, river())],
             water: Some((1.0, 0.0, 3050.0)),
             bridge_spacing: 950.0,
-            tiny: (40.0, 180.0),
+            tiny: (300.0, 60.0),
             small: (0.0, 1500.0),
             cruise: 11.0,
             // 2019-08-02 and 2019-08-16.
@@ -343,7 +343,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, city())],
             water: None,
             bridge_spacing: 0.0,
-            tiny: (180.0, 90.0),
+            tiny: (190.0, 50.0),
             small: (0.0, 1100.0),
             cruise: 6.5,
             // 2019-01-15 13:06:37 and 2019-01-18 14:14:42 UTC (the traversal names).
@@ -468,7 +468,10 @@ fn tree(out: &mut Vec<Object>, c: [f64; 2], rng: &mut ChaCha8Rng, scale: f64) {
         Presence::Static,
     ));
     out.push(obj(
-        Shape::Disc { c: f32p(c), r: r as f32 },
+        Shape::Disc {
+            c: f32p(c),
+            r: r as f32,
+        },
         Material::Canopy,
         (h * 0.35).max(1.8),
         h,
@@ -499,7 +502,10 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
     // Objects are placed along the driven part plus a margin at both ends, so the sensors
     // never look at an empty world; `full` arc lengths keep zones consistent.
     let margin = 220.0;
-    let (w0, w1) = ((s0 - margin).max(0.0), (s0 + len + margin).min(full.length()));
+    let (w0, w1) = (
+        (s0 - margin).max(0.0),
+        (s0 + len + margin).min(full.length()),
+    );
     let route = full.sub(s0, len);
     let mut objects = Vec::new();
     let mut occ = Occupancy {
@@ -631,10 +637,7 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
                     let (_, h) = full.at(s);
                     for dk in [-7.0, 7.0] {
                         let (a, _) = at_offset(&full, s + dk, side * (l.road_half + 10.0));
-                        let b = [
-                            a[0] - h.sin() * side * width,
-                            a[1] + h.cos() * side * width,
-                        ];
+                        let b = [a[0] - h.sin() * side * width, a[1] + h.cos() * side * width];
                         objects.push(obj(
                             Shape::Segment {
                                 a: f32p(a),
@@ -648,12 +651,10 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
                         ));
                     }
                     for k in 0..8 {
-                        let (q, _) = at_offset(&full, s, side * (l.road_half + 20.0 + 30.0 * k as f64));
+                        let (q, _) =
+                            at_offset(&full, s, side * (l.road_half + 20.0 + 30.0 * k as f64));
                         objects.push(obj(
-                            Shape::Disc {
-                                c: f32p(q),
-                                r: 1.2,
-                            },
+                            Shape::Disc { c: f32p(q), r: 1.2 },
                             Material::Wall,
                             0.0,
                             7.0,
@@ -702,8 +703,15 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
         while s < w1 {
             let l = spec.layout_at(s).clone();
             let step = urange(&mut rng, l.tree_spacing);
-            if rng.random_bool(l.tree_prob) && !(is_water(s) && water_side.is_some() && !l.regular) {
-                let off = side * (l.road_half + if l.regular { 2.5 } else { rng.random_range(1.5..3.0) });
+            if rng.random_bool(l.tree_prob) && !(is_water(s) && water_side.is_some() && !l.regular)
+            {
+                let off = side
+                    * (l.road_half
+                        + if l.regular {
+                            2.5
+                        } else {
+                            rng.random_range(1.5..3.0)
+                        });
                 let (p, _) = at_offset(&full, s, off);
                 let sc = if l.regular { 0.8 } else { 1.0 };
                 tree(&mut objects, p, &mut rng, sc);
@@ -727,7 +735,11 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
                             b: f32p(b),
                             half_w: 0.1,
                         },
-                        if wall { Material::Wall } else { Material::Fence },
+                        if wall {
+                            Material::Wall
+                        } else {
+                            Material::Fence
+                        },
                         0.0,
                         if wall { 2.2 } else { 1.6 },
                         Presence::Static,
@@ -811,7 +823,11 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
                 for _row in 0..l.rows {
                     let depth = urange(&mut rng, l.depth);
                     let (c, h) = at_offset(&full, s + width / 2.0, side * (off + depth / 2.0));
-                    let yaw = h + if l.regular { 0.0 } else { rng.random_range(-0.08..0.08) };
+                    let yaw = h + if l.regular {
+                        0.0
+                    } else {
+                        rng.random_range(-0.08..0.08)
+                    };
                     let half = [width / 2.0, depth / 2.0];
                     if occ.rect_free(c, half, yaw) {
                         occ.mark_rect(c, half, yaw, 1.0);
@@ -827,7 +843,11 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
                             height,
                             Presence::Static,
                         );
-                        o.refl_delta = if l.regular { 0 } else { rng.random_range(-35..20) };
+                        o.refl_delta = if l.regular {
+                            0
+                        } else {
+                            rng.random_range(-35..20)
+                        };
                         objects.push(o);
                     }
                     off += depth + urange(&mut rng, (6.0, 25.0));
@@ -839,21 +859,34 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
     // Off-road blocks and groves, so the far range has structure.
     let span_km = (w1 - w0) / 1000.0;
     let l0 = spec.layout_at(w0).clone();
-    let nblocks = (l0.far_blocks_per_km.max(spec.layout_at(w1).far_blocks_per_km) * span_km * 1.2) as usize;
+    let nblocks = (l0
+        .far_blocks_per_km
+        .max(spec.layout_at(w1).far_blocks_per_km)
+        * span_km
+        * 1.2) as usize;
     for _ in 0..nblocks {
         let s = rng.random_range(w0..w1.max(w0 + 1.0));
         let l = spec.layout_at(s).clone();
-        if rng.random::<f64>() * l0.far_blocks_per_km.max(l.far_blocks_per_km) > l.far_blocks_per_km {
+        if rng.random::<f64>() * l0.far_blocks_per_km.max(l.far_blocks_per_km) > l.far_blocks_per_km
+        {
             continue;
         }
         let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        if spec.water.map(|(sd, a, b)| sd == side && s >= a - 200.0 && s <= b + 200.0).unwrap_or(false) {
+        if spec
+            .water
+            .map(|(sd, a, b)| sd == side && s >= a - 200.0 && s <= b + 200.0)
+            .unwrap_or(false)
+        {
             continue;
         }
         let d = urange(&mut rng, l.far_range);
         let (c, h) = at_offset(&full, s, side * d);
         let half = [rng.random_range(8.0..35.0), rng.random_range(6.0..20.0)];
-        let yaw = h + if l.regular { 0.0 } else { rng.random_range(-0.6..0.6) };
+        let yaw = h + if l.regular {
+            0.0
+        } else {
+            rng.random_range(-0.6..0.6)
+        };
         if occ.rect_free(c, half, yaw) {
             occ.mark_rect(c, half, yaw, 2.0);
             let mut o = obj(
@@ -871,19 +904,30 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
             objects.push(o);
         }
     }
-    let ngroves = (spec.layout_at(w0).groves_per_km.max(spec.layout_at(w1).groves_per_km) * span_km) as usize;
+    let ngroves = (spec
+        .layout_at(w0)
+        .groves_per_km
+        .max(spec.layout_at(w1).groves_per_km)
+        * span_km) as usize;
     for _ in 0..ngroves {
         let s = rng.random_range(w0..w1.max(w0 + 1.0));
         let l = spec.layout_at(s).clone();
         let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        if spec.water.map(|(sd, a, b)| sd == side && s >= a - 200.0 && s <= b + 200.0).unwrap_or(false) {
+        if spec
+            .water
+            .map(|(sd, a, b)| sd == side && s >= a - 200.0 && s <= b + 200.0)
+            .unwrap_or(false)
+        {
             continue;
         }
         let d = rng.random_range(l.road_half + 12.0..150.0);
         let (c, _) = at_offset(&full, s, side * d);
         let n = rng.random_range(5..25);
         for _ in 0..n {
-            let q = [c[0] + rng.random_range(-25.0..25.0), c[1] + rng.random_range(-25.0..25.0)];
+            let q = [
+                c[0] + rng.random_range(-25.0..25.0),
+                c[1] + rng.random_range(-25.0..25.0),
+            ];
             if !occ.cells.contains(&Occupancy::key(q)) {
                 if rng.random_bool(0.7) {
                     tree(&mut objects, q, &mut rng, 1.0);
@@ -920,14 +964,18 @@ pub fn objects_for_day(objects: &[Object], day: usize, seed: u64) -> Vec<Object>
                 if rng.random::<f32>() < p {
                     let mut c = *o;
                     // Cars park a little differently every time.
-                    c.shape = o.shape.shifted([rng.random_range(-0.8..0.8), rng.random_range(-0.15..0.15)]);
+                    c.shape = o
+                        .shape
+                        .shifted([rng.random_range(-0.8..0.8), rng.random_range(-0.15..0.15)]);
                     out.push(c);
                 }
             }
             Presence::Movable(d) => {
                 let mut c = *o;
                 if rng.random_bool(0.5) {
-                    c.shape = o.shape.shifted([rng.random_range(-d..d), rng.random_range(-d..d)]);
+                    c.shape = o
+                        .shape
+                        .shifted([rng.random_range(-d..d), rng.random_range(-d..d)]);
                 }
                 out.push(c);
             }
@@ -946,14 +994,27 @@ pub fn terrain(layout: &Layout, seed: u64) -> impl Fn(f32, f32) -> u8 + Sync + '
     let (base, spread) = layout.terrain;
     move |x: f32, y: f32| {
         let coarse = value_noise(x / 8.0, y / 8.0, seed);
-        let fine = hash01((x / crate::world::CELL_M).floor() as i64, (y / crate::world::CELL_M).floor() as i64, seed ^ 0x77);
-        let v = base as f32 + spread as f32 * (0.7 * coarse + 0.3 * fine - 0.5) * 2.0;
+        let fine = hash01(
+            (x / crate::world::CELL_M).floor() as i64,
+            (y / crate::world::CELL_M).floor() as i64,
+            seed ^ 0x77,
+        );
+        // Patches of vegetation, rubble and uneven ground return strongly.
+        let patchy = value_noise(x / 5.0, y / 5.0, seed ^ 0x99);
+        let patch = if patchy > 0.6 {
+            (patchy - 0.6) / 0.4 * 110.0
+        } else {
+            0.0
+        };
+        let v = base as f32 + spread as f32 * (0.7 * coarse + 0.3 * fine - 0.5) * 2.0 + patch;
         v.clamp(0.0, 255.0) as u8
     }
 }
 
 fn hash01(x: i64, y: i64, seed: u64) -> f32 {
-    let mut h = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ seed;
+    let mut h = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ seed;
     h ^= h >> 33;
     h = h.wrapping_mul(0xFF51_AFD7_ED55_8CCD);
     h ^= h >> 33;
@@ -994,7 +1055,11 @@ mod tests {
             assert!(solid > 10, "{p:?} has almost no buildings or trees");
             assert!((a.route.length() - spec(p).tiny.1).abs() < 2.0);
             let c = build_scene(spec(p), Scale::Tiny, 4);
-            assert_ne!(a.objects.len(), c.objects.len(), "{p:?}: seed has no effect");
+            assert_ne!(
+                a.objects.len(),
+                c.objects.len(),
+                "{p:?}: seed has no effect"
+            );
         }
     }
 

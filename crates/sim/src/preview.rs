@@ -69,7 +69,12 @@ pub fn write_previews(
         let size = 800;
         let img = cartesian(&scan, bin_m, 100.0, size);
         let rgb: Vec<u8> = img.iter().flat_map(|&v| [v, v, v]).collect();
-        writer::write_png_rgb(&dir.join(format!("{name}_radar.png")), size as u32, size as u32, &rgb)?;
+        writer::write_png_rgb(
+            &dir.join(format!("{name}_radar.png")),
+            size as u32,
+            size as u32,
+            &rgb,
+        )?;
     }
     // LiDAR top view, ±60 m, coloured by height.
     let lcfg = if scene.spec.preset.is_robotcar() {
@@ -103,7 +108,12 @@ pub fn write_previews(
             rgb[i + 1] = (255.0 * (1.0 - (2.0 * h - 1.0).abs())) as u8;
             rgb[i + 2] = (255.0 * (1.0 - h)) as u8;
         }
-        writer::write_png_rgb(&dir.join(format!("{name}_lidar.png")), size as u32, size as u32, &rgb)?;
+        writer::write_png_rgb(
+            &dir.join(format!("{name}_lidar.png")),
+            size as u32,
+            size as u32,
+            &rgb,
+        )?;
     }
     // Trajectory map: world reflectivity, both traversals, test circles.
     let pts: Vec<[f64; 2]> = plans
@@ -125,7 +135,11 @@ pub fn write_previews(
             let x = x0 + (px as f64 + 0.5) * scale;
             let y = y1 - (py as f64 + 0.5) * scale;
             let c = raster.cell(x as f32, y as f32);
-            let v = if c.top > 0 { 90 + c.top.min(160) } else { c.refl / 3 };
+            let v = if c.top > 0 {
+                90 + c.top.min(160)
+            } else {
+                c.refl / 3
+            };
             let i = (py * size + px) * 3;
             rgb[i] = v;
             rgb[i + 1] = v;
@@ -146,7 +160,11 @@ pub fn write_previews(
         }
     };
     for (k, p) in plans.iter().enumerate() {
-        let col = if k == 0 { [255, 60, 60] } else { [60, 160, 255] };
+        let col = if k == 0 {
+            [255, 60, 60]
+        } else {
+            [60, 160, 255]
+        };
         for q in p.timeline.knots().iter().step_by(20) {
             dot(q.x, q.y, col);
         }
@@ -154,10 +172,19 @@ pub fn write_previews(
     for c in test_circles(scene) {
         for i in 0..720 {
             let a = i as f64 / 720.0 * std::f64::consts::TAU;
-            dot(c.0[0] + c.1 * a.cos(), c.0[1] + c.1 * a.sin(), [60, 220, 60]);
+            dot(
+                c.0[0] + c.1 * a.cos(),
+                c.0[1] + c.1 * a.sin(),
+                [60, 220, 60],
+            );
         }
     }
-    writer::write_png_rgb(&dir.join(format!("{name}_map.png")), size as u32, size as u32, &rgb)
+    writer::write_png_rgb(
+        &dir.join(format!("{name}_map.png")),
+        size as u32,
+        size as u32,
+        &rgb,
+    )
 }
 
 /// The published test circles of a preset in its local frame (centre, radius).

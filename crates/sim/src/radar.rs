@@ -18,6 +18,14 @@ use crate::world::{Raster, CELL_M};
 
 /// Range at which the near-range sensitivity reduction halves the gain, metres.
 const NEAR_GAIN_M: f64 = 9.0;
+/// Noise and speckle are drawn every this many bins and interpolated in between.
+const NOISE_STRIDE: usize = 3;
+/// Per-bin decay of the range sidelobe tail behind strong returns.
+const RANGE_TAIL: f32 = 0.9;
+/// Spoke amplitude relative to the azimuth's strongest return (-80 dB).
+const SPOKE_LEVEL: f32 = 0.0001;
+/// Amplitudes below this are converted to decibels by table.
+const DB_LUT_LEN: usize = 1 << 16;
 
 /// One rendered sweep: `azimuths × bins` bytes, azimuth-major.
 #[derive(Clone, Debug)]
@@ -52,9 +60,11 @@ pub struct RadarModel {
     trans: [f32; 256],
     gain: Vec<f32>,
     noise: Vec<f32>,
+    spoke_shape: Vec<f32>,
     ring: Vec<f32>,
     exp_table: Vec<f32>,
     rayleigh_table: Vec<f32>,
+    db_lut: Vec<u8>,
 }
 
 impl RadarModel {
@@ -98,7 +108,11 @@ impl RadarModel {
                 (cfg.noise_scale * (0.2 + 0.8 * near) * (1.0 - 0.55 * f.powi(3))) as f32
             })
             .collect();
-        let ring_len = ((cfg.ring_bins + cfg.ring_fade_bins) as f64 * 0.0595 / bin_m).round() as usize;
+        let spoke_shape = (0..bins)
+            .map(|b| (1.0 - 0.6 * (b as f64 / bins as f64)) as f32)
+            .collect();
+        let ring_len =
+            ((cfg.ring_bins + cfg.ring_fade_bins) as f64 * 0.0595 / bin_m).round() as usize;
         let full = (cfg.ring_bins as f64 * 0.0595 / bin_m).round() as usize;
         let ring = (0..bins.min(ring_len.max(1)))
             .map(|b| {
@@ -111,11 +125,23 @@ impl RadarModel {
             })
             .collect();
         let n = 1 << 16;
-        let exp_table = (0..n).map(|i| -((i as f64 + 0.5) / n as f64).ln() as f32).collect();
+        let exp_table = (0..n)
+            .map(|i| -((i as f64 + 0.5) / n as f64).ln() as f32)
+            .collect();
         let rayleigh_table = (0..n)
             .map(|i| (-((i as f64 + 0.5) / n as f64).ln()).sqrt() as f32)
             .collect();
+        let db_lut = (0..DB_LUT_LEN)
+            .map(|a| {
+                if a < 2 {
+                    0
+                } else {
+                    (20.0 * (a as f64).log10()).floor().min(255.0) as u8
+                }
+            })
+            .collect();
         RadarModel {
+            db_lut,
             bins,
             bin_m: bin_m as f32,
             azimuths: cfg.azimuths,
@@ -126,6 +152,7 @@ impl RadarModel {
             trans,
             gain,
             noise,
+            spoke_shape,
             ring,
             exp_table,
             rayleigh_table,
@@ -171,14 +198,37 @@ impl RadarModel {
             for &(off, w) in &self.sub {
                 let phi = pose.yaw + theta + off as f64;
                 let (dy, dx) = phi.sin_cos();
-                self.march(raster, [pose.x as f32, pose.y as f32], [dx as f32, dy as f32], w, &mut echo);
+                self.march(
+                    raster,
+                    [pose.x as f32, pose.y as f32],
+                    [dx as f32, dy as f32],
+                    w,
+                    &mut echo,
+                );
             }
-            // Range blur (the range resolution is coarser than a bin).
+            // Range blur (the range resolution is coarser than a bin) and the range
+            // sidelobe tail that smears strong returns outwards.
+            let mut tail = 0.0f32;
             for b in 0..nb {
                 let l = echo[b.saturating_sub(1)];
                 let r = echo[(b + 1).min(nb - 1)];
-                blurred[b] = 0.25 * l + 0.5 * echo[b] + 0.25 * r;
+                let v = 0.25 * l + 0.5 * echo[b] + 0.25 * r;
+                tail = tail * RANGE_TAIL + v * (1.0 - RANGE_TAIL);
+                if tail < 1e-6 {
+                    // Flush: a decaying tail would turn into slow subnormal floats.
+                    tail = 0.0;
+                }
+                blurred[b] = v + tail;
             }
+            // Phase noise of very strong returns lifts the whole azimuth (the bright
+            // "spokes" of real scans).
+            let peak = blurred
+                .iter()
+                .zip(&self.gain)
+                .map(|(e, g)| e * g)
+                .fold(0.0f32, f32::max)
+                * day.gain;
+            let spoke = peak * SPOKE_LEVEL;
             let row = &mut data[a * nb..(a + 1) * nb];
             let mut bits = 0u64;
             let mut left = 0;
@@ -192,21 +242,32 @@ impl RadarModel {
                 bits >>= 16;
                 v
             };
-            for b in 0..nb {
-                let sig = blurred[b] * self.gain[b] * day.gain;
-                let speck = if sig > 0.05 {
-                    sig * self.rayleigh_table[draw(rng)]
-                } else {
-                    0.0
-                };
-                let noise = self.noise[b] * day.noise * self.exp_table[draw(rng)];
-                let ring = self.ring.get(b).copied().unwrap_or(0.0);
-                let amp = (speck + noise + ring).floor();
-                row[b] = if amp < 2.0 {
-                    0
-                } else {
-                    (20.0 * amp.log10()).floor().min(255.0) as u8
-                };
+            // Noise and speckle are correlated over a few bins (the range resolution is
+            // coarser than the bin size): fresh draws every NOISE_STRIDE bins, interpolated.
+            let mut prev = (self.exp_table[draw(rng)], self.rayleigh_table[draw(rng)]);
+            let mut b = 0;
+            while b < nb {
+                let next = (self.exp_table[draw(rng)], self.rayleigh_table[draw(rng)]);
+                for j in 0..NOISE_STRIDE {
+                    let k = b + j;
+                    if k >= nb {
+                        break;
+                    }
+                    let f = j as f32 / NOISE_STRIDE as f32;
+                    let n = prev.0 + (next.0 - prev.0) * f;
+                    let sp = prev.1 + (next.1 - prev.1) * f;
+                    let sig = blurred[k] * self.gain[k] * day.gain;
+                    let amp = sig * sp
+                        + (self.noise[k] * day.noise + spoke * self.spoke_shape[k]) * n
+                        + self.ring.get(k).copied().unwrap_or(0.0);
+                    row[k] = if amp < DB_LUT_LEN as f32 {
+                        self.db_lut[amp as usize]
+                    } else {
+                        (20.0 * amp.floor().log10()).floor().min(255.0) as u8
+                    };
+                }
+                prev = next;
+                b += NOISE_STRIDE;
             }
         }
         RadarScan {
@@ -218,10 +279,32 @@ impl RadarModel {
     }
 
     fn march(&self, raster: &Raster, origin: [f32; 2], dir: [f32; 2], w: f32, echo: &mut [f32]) {
+        // Walk in cell units, caching the current tile (TILE = 64 = 1 << 6).
+        const SHIFT: i32 = 6;
+        const MASK: i32 = (1 << SHIFT) - 1;
+        debug_assert_eq!(1usize << SHIFT, crate::world::TILE);
+        let org = raster.origin();
+        let inv = 1.0 / CELL_M;
+        let step = self.bin_m * inv;
+        let mut gx = (origin[0] - org[0]) * inv + dir[0] * 0.5 * step;
+        let mut gy = (origin[1] - org[1]) * inv + dir[1] * 0.5 * step;
+        let (dx, dy) = (dir[0] * step, dir[1] * step);
         let mut t = w;
-        for (b, e) in echo.iter_mut().enumerate() {
-            let r = (b as f32 + 0.5) * self.bin_m;
-            let c = raster.cell(origin[0] + dir[0] * r, origin[1] + dir[1] * r);
+        let mut cur = (i32::MIN, i32::MIN);
+        let mut tile: Option<&[crate::world::Cell]> = None;
+        for e in echo.iter_mut() {
+            let (cx, cy) = (gx.floor() as i32, gy.floor() as i32);
+            gx += dx;
+            gy += dy;
+            let key = (cx >> SHIFT, cy >> SHIFT);
+            if key != cur {
+                cur = key;
+                tile = raster.tile(key.0, key.1);
+            }
+            let Some(cells) = tile else {
+                continue;
+            };
+            let c = cells[(((cy & MASK) << SHIFT) | (cx & MASK)) as usize];
             *e += t * self.amp[c.refl as usize];
             t *= self.trans[c.atten as usize];
             if t < 2e-4 * w {
@@ -276,7 +359,17 @@ mod tests {
         let cfg = RadarConfig::default();
         let m = RadarModel::new(&cfg, cfg.mulran_bins, cfg.mulran_bin_m, 7);
         let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let scan = m.render(&raster, &tl, 0, 0, RadarDay { gain: 1.0, noise: 1.0 }, &mut rng);
+        let scan = m.render(
+            &raster,
+            &tl,
+            0,
+            0,
+            RadarDay {
+                gain: 1.0,
+                noise: 1.0,
+            },
+            &mut rng,
+        );
         assert_eq!(scan.data.len(), 400 * 3360);
         assert_eq!(scan.encoder[0], 7);
         assert_eq!(scan.encoder[399], 5593);
@@ -288,7 +381,10 @@ mod tests {
         let peak = row[b_wall - 15..b_wall + 15].iter().copied().max().unwrap();
         let b_back = (81.75 / cfg.mulran_bin_m) as usize;
         let behind = row[b_back - 15..b_back + 15].iter().copied().max().unwrap();
-        let between: f64 = row[b_wall + 100..b_back - 100].iter().map(|&v| v as f64).sum::<f64>()
+        let between: f64 = row[b_wall + 100..b_back - 100]
+            .iter()
+            .map(|&v| v as f64)
+            .sum::<f64>()
             / (b_back - b_wall - 200) as f64;
         assert!(peak > 55, "wall peak {peak}");
         assert!(behind < peak - 20, "occluded wall {behind} vs {peak}");

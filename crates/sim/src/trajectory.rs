@@ -282,7 +282,11 @@ impl Timeline {
                         * (d / plan.lateral.2.max(1.0) * std::f64::consts::TAU + plan.phases.1)
                             .sin();
                 // Keep right of the travel direction: the left normal is (-sin, cos).
-                let yaw = if dir > 0.0 { h } else { wrap_angle(h + std::f64::consts::PI) };
+                let yaw = if dir > 0.0 {
+                    h
+                } else {
+                    wrap_angle(h + std::f64::consts::PI)
+                };
                 let off = -(LANE_HALF_M + lat);
                 Pose2 {
                     x: p[0] - yaw.sin() * off,
@@ -437,7 +441,8 @@ mod tests {
         // Some stretch drives west (the reversed piece) in the other lane.
         assert!(k
             .iter()
-            .any(|p| (p.yaw.abs() - std::f64::consts::PI).abs() < 0.01 && (p.y - LANE_HALF_M).abs() < 1e-6));
+            .any(|p| (p.yaw.abs() - std::f64::consts::PI).abs() < 0.01
+                && (p.y - LANE_HALF_M).abs() < 1e-6));
         // No knot jumps more than a 12 m/s vehicle could move.
         for w in k.windows(2) {
             let d = ((w[1].x - w[0].x).powi(2) + (w[1].y - w[0].y).powi(2)).sqrt();

@@ -34,14 +34,14 @@ impl Material {
     /// (radar reflectivity 0..255, radar attenuation per cell 0..255).
     pub fn radar(self) -> (u8, u8) {
         match self {
-            Material::Building => (205, 235),
-            Material::Wall => (195, 225),
-            Material::Fence => (165, 90),
+            Material::Building => (205, 200),
+            Material::Wall => (195, 200),
+            Material::Fence => (165, 60),
             Material::Pole => (225, 250),
             Material::Trunk => (170, 200),
-            Material::Canopy => (120, 45),
+            Material::Canopy => (105, 10),
             Material::Car => (210, 200),
-            Material::Bush => (115, 70),
+            Material::Bush => (110, 25),
             Material::Clutter => (185, 160),
             Material::Road => (20, 0),
             Material::Water => (0, 0),
@@ -58,11 +58,19 @@ impl Material {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Shape {
     /// Oriented rectangle: centre, half length / half width, yaw of the length axis.
-    Rect { c: [f32; 2], half: [f32; 2], yaw: f32 },
+    Rect {
+        c: [f32; 2],
+        half: [f32; 2],
+        yaw: f32,
+    },
     /// Disc.
     Disc { c: [f32; 2], r: f32 },
     /// Thick segment (walls, fences, roads).
-    Segment { a: [f32; 2], b: [f32; 2], half_w: f32 },
+    Segment {
+        a: [f32; 2],
+        b: [f32; 2],
+        half_w: f32,
+    },
 }
 
 impl Shape {
@@ -273,6 +281,20 @@ impl Raster {
         self.tiles[t as usize][(cy as usize % TILE) * TILE + cx as usize % TILE]
     }
 
+    /// The cells of tile `(tx, ty)` (row-major, [`TILE`]² of them), if allocated.
+    #[inline]
+    pub fn tile(&self, tx: i32, ty: i32) -> Option<&[Cell]> {
+        if tx < 0 || ty < 0 || tx as usize >= self.tiles_x || ty as usize >= self.tiles_y {
+            return None;
+        }
+        let t = self.index[ty as usize * self.tiles_x + tx as usize];
+        if t == NO_TILE {
+            None
+        } else {
+            Some(&self.tiles[t as usize])
+        }
+    }
+
     /// Integer cell coordinates of a local point.
     #[inline]
     pub fn cell_coords(&self, x: f32, y: f32) -> (i32, i32) {
@@ -339,7 +361,14 @@ impl Raster {
         let b = obj.shape.bounds();
         let (cx0, cy0) = self.cell_coords(b[0], b[1]);
         let (cx1, cy1) = self.cell_coords(b[2], b[3]);
-        let (refl0, atten) = obj.material.radar();
+        let (refl0, atten0) = obj.material.radar();
+        // The beam's vertical spread sees tall things over low ones: low obstacles block
+        // only part of it.
+        let atten = if obj.material.is_ground() {
+            0
+        } else {
+            (atten0 as f32 * (obj.top / 8.0).clamp(0.45, 1.0)) as u8
+        };
         let refl = (refl0 as i16 + obj.refl_delta).clamp(0, 255) as u8;
         let top = ((obj.top / HEIGHT_Q).round() as i32).clamp(1, 255) as u8;
         let bottom = ((obj.bottom / HEIGHT_Q).floor() as i32).clamp(0, 254) as u8;
@@ -436,7 +465,16 @@ mod tests {
         };
         r.add(&b);
         let c = r.cell(50.0, 10.0);
-        assert_eq!((c.refl, c.atten, c.top), (205, 235, 48));
+        assert_eq!((c.refl, c.atten, c.top), (205, 200, 48));
+        // Low obstacles block only part of the beam.
+        let mut car = b;
+        car.top = 1.5;
+        car.shape = Shape::Disc {
+            c: [80.0, 10.0],
+            r: 1.0,
+        };
+        r.add(&car);
+        assert_eq!(r.cell(80.0, 10.0).atten, (200.0 * 0.45) as u8);
         assert_eq!(r.cell(50.0, 14.0).top, 0);
         // A pole thinner than a cell still occupies one.
         let pole = Object {
