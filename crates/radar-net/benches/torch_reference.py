@@ -1,17 +1,19 @@
 #!/usr/bin/env python3
 """PyTorch side of the radar-net benchmarks: the published RadarLoc model of the peer
-script ../shared/peers/scripts/make_parity.py, timed with its own `time_model`
-(torch.set_num_threads(2), median of 7 after 2 warm-ups, batch-16 input = the 4 fixture
-images tiled 4x), plus peak RSS of the training step.
+script ../shared/peers/scripts/make_parity.py (its RadarLoc, init_weights and pair_loss),
+timed like its `time_model` (median of 7 after 2 warm-ups; batch-16 input = the 4 fixture
+images tiled 4x), plus process CPU time per run and peak RSS of the training step.
 
-    /tmp/venv-torch/bin/python crates/radar-net/benches/torch_reference.py
+    TORCH_THREADS=2 /tmp/venv-torch/bin/python crates/radar-net/benches/torch_reference.py
 
-Prints `RESULT <name> <median ms> <min ms>` lines.
+Prints `RESULT <name> median <ms> min <ms> cpu <ms>` lines.
 """
 import copy
 import os
 import resource
+import statistics
 import sys
+import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SHARED = os.path.abspath(os.path.join(HERE, "..", "..", "..", "..", "shared"))
@@ -21,14 +23,24 @@ import torch  # noqa: E402
 import make_parity as mp  # noqa: E402
 
 
-def rss_mib():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def timed(name, fn, warmup=2, runs=7):
+    for _ in range(warmup):
+        fn()
+    ts, cs = [], []
+    for _ in range(runs):
+        t, c = time.perf_counter(), time.process_time()
+        fn()
+        ts.append((time.perf_counter() - t) * 1e3)
+        cs.append((time.process_time() - c) * 1e3)
+    print(f"RESULT torch_{name} median {statistics.median(ts):.1f} ms min {min(ts):.1f} ms "
+          f"cpu {statistics.median(cs):.0f} ms threads {torch.get_num_threads()}", flush=True)
 
 
 def main():
-    torch.set_num_threads(2)
+    torch.set_num_threads(int(os.environ.get("TORCH_THREADS", "2")))
     print(f"INFO torch {torch.__version__} threads={torch.get_num_threads()} "
-          f"cpu_capability={torch.backends.cpu.get_cpu_capability()}", flush=True)
+          f"cpu_capability={torch.backends.cpu.get_cpu_capability()} "
+          f"loadavg={open('/proc/loadavg').read().split()[0]}", flush=True)
     model = mp.RadarLoc()
     mp.init_weights(model)
     fixture = os.path.join(SHARED, "fixtures", "torch", "inputs.safetensors")
@@ -37,19 +49,24 @@ def main():
         x4 = load_file(fixture)["x"]
     else:
         x4 = torch.randn(4, 1, 128, 384, generator=torch.Generator().manual_seed(1))
-    res = mp.time_model(model, x4)
-    for key in ("eval_forward_b1", "eval_forward_b16", "train_step_b16"):
-        runs = res[key + "_runs_s"]
-        print(f"RESULT {key} {res[key + '_s'] * 1e3:.2f} {min(runs) * 1e3:.2f}", flush=True)
-    print(f"INFO loadavg {res['loadavg_1min_before']} -> {res['loadavg_1min_after']}")
-    # peak RSS of training steps, above the import/model baseline
-    base = rss_mib()
+    m = copy.deepcopy(model).eval()
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    for b in (1, 16):
+        xb = x4.repeat(4, 1, 1, 1)[:b].contiguous()
+
+        def fwd():
+            with torch.no_grad():
+                m(xb)
+        timed(f"eval_b{b}", fwd)
     mt = copy.deepcopy(model).train()
     x16 = x4.repeat(4, 1, 1, 1).contiguous()
-    for _ in range(3):
+
+    def step():
         mt.zero_grad(set_to_none=True)
         mp.pair_loss(mt(x16)).backward()
-    print(f"RESULT peak_rss_train_step_b16_mib {rss_mib():.0f} (baseline before the steps {base:.0f})")
+    timed("train_b16", step)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(f"RESULT torch_peak_rss_mib {peak:.0f} (after import + model: {base:.0f})", flush=True)
 
 
 if __name__ == "__main__":

@@ -35,6 +35,16 @@ fn peak_rss_mib() -> Result<f64> {
     Ok(kib / 1024.0)
 }
 
+/// User + system CPU time of this process in ms, from /proc/self/stat (clock ticks of 10 ms).
+fn cpu_ms() -> Result<f64> {
+    let s = std::fs::read_to_string("/proc/self/stat")?;
+    let after = s.rsplit_once(')').context("malformed /proc/self/stat")?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let utime: f64 = f.get(11).context("utime")?.parse()?;
+    let stime: f64 = f.get(12).context("stime")?.parse()?;
+    Ok((utime + stime) * 10.0)
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let mode = args.get(1).map(String::as_str).unwrap_or("train");
@@ -56,8 +66,10 @@ fn main() -> Result<()> {
     let x = Tensor::randn(0f32, 1f32, (batch, 1, 128, 384), &Device::Cpu)?;
     let base = peak_rss_mib()?;
     let mut times = Vec::new();
+    let mut cpu = Vec::new();
     for _ in 0..steps {
         let t = Instant::now();
+        let c = cpu_ms()?;
         if mode == "eval" {
             std::hint::black_box(net.forward_t(&x, false)?);
         } else {
@@ -65,11 +77,22 @@ fn main() -> Result<()> {
             std::hint::black_box(loss.backward()?);
         }
         times.push(t.elapsed().as_secs_f64() * 1e3);
+        cpu.push(cpu_ms()? - c);
     }
+    // the first two are warm-ups
+    let warm = if steps > 3 { 2 } else { 0 };
+    let times = times.split_off(warm);
+    let mut cpu = cpu.split_off(warm);
+    cpu.sort_by(f64::total_cmp);
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
-    println!("{mode} batch {batch} {kernels:?}: times ms {times:.1?}, median {median:.1} ms");
+    let min = sorted.first().copied().unwrap_or(f64::NAN);
+    let cpu_median = cpu.get(cpu.len() / 2).copied().unwrap_or(f64::NAN);
+    println!(
+        "RESULT {mode}_b{batch}_{kernels:?} median {median:.1} ms min {min:.1} ms cpu {cpu_median:.0} ms threads {} (times {times:.1?})",
+        rayon::current_num_threads()
+    );
     println!(
         "peak RSS {:.0} MiB (after building the network and input: {base:.0} MiB)",
         peak_rss_mib()?
