@@ -203,6 +203,10 @@ pub struct DescriptorIndex {
     /// ‖m‖² in f32, as the GEMM form uses them.
     squared_norms: Vec<f32>,
     max_norm: f64,
+    /// The map in blocks of `map_block` rows, each block stored transposed (`dim × rows`,
+    /// element (row j, dim kk) at `block_start + kk * rows + j`): the GEMM's left operand
+    /// in the column-major layout it packs fastest.
+    blocks_t: Vec<f32>,
     config: KnnConfig,
 }
 
@@ -230,10 +234,25 @@ impl DescriptorIndex {
                     .sqrt()
             })
             .fold(0.0, f64::max);
+        let dim = map.dim();
+        let mut blocks_t = vec![0f32; map.as_slice().len()];
+        for (src, dst) in map
+            .as_slice()
+            .chunks(config.map_block * dim)
+            .zip(blocks_t.chunks_mut(config.map_block * dim))
+        {
+            let rows = src.len() / dim;
+            for (j, row) in src.chunks_exact(dim).enumerate() {
+                for (kk, &v) in row.iter().enumerate() {
+                    dst[kk * rows + j] = v;
+                }
+            }
+        }
         Ok(Self {
             map,
             squared_norms,
             max_norm,
+            blocks_t,
             config,
         })
     }
@@ -284,10 +303,10 @@ impl DescriptorIndex {
             .map(|r| r.iter().map(|v| v * v).sum())
             .collect();
         let mut tops: Vec<TopCandidates> = (0..nq).map(|_| TopCandidates::new(capacity)).collect();
-        let mb = self.config.map_block.min(self.map.len());
-        let mut dots = vec![0f32; nq * mb];
+        let mb = self.config.map_block;
+        let mut dots = vec![0f32; nq * mb.min(self.map.len())];
 
-        for (block_index, map_block) in self.map.as_slice().chunks(mb * dim).enumerate() {
+        for (block_index, map_block) in self.blocks_t.chunks(mb * dim).enumerate() {
             let nm = map_block.len() / dim;
             let first = block_index * mb;
             let dots = &mut dots[..nq * nm];
@@ -415,34 +434,35 @@ fn cmp_neighbour(a: &(f64, usize), b: &(f64, usize)) -> Ordering {
     a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
 }
 
-/// `dst[i * nm + j] = −2 · q_i · m_j` for a row-major query block (`nq × dim`) and map
-/// block (`nm × dim`).
+/// `dst[i * nm + j] = −2 · q_i · m_j` for a row-major query block (`nq × dim`) and a
+/// transposed map block (`dim × nm`, element (j, kk) at `map_t[kk * nm + j]`).
 fn neg2_dot_products(
     queries: &[f32],
-    map: &[f32],
+    map_t: &[f32],
     dim: usize,
     nq: usize,
     nm: usize,
     dst: &mut [f32],
 ) {
-    assert!(queries.len() >= nq * dim && map.len() >= nm * dim && dst.len() >= nq * nm);
+    assert!(queries.len() >= nq * dim && map_t.len() >= nm * dim && dst.len() >= nq * nm);
     // SAFETY: the assert above guarantees that every element gemm reads or writes is in
-    // bounds: dst is nq × nm row-major (row stride nm, column stride 1); lhs is the query
-    // block, nq × dim row-major; rhs is the transposed map block, element (kk, j) at
-    // map[j * dim + kk] (row stride 1, column stride dim). The slices do not overlap.
+    // bounds. gemm computes the nm × nq product D = M · Qᵀ: dst element (j, i) at
+    // dst[i * nm + j] (row stride 1, column stride nm); lhs M element (j, kk) at
+    // map_t[kk * nm + j] (row stride 1, column stride nm); rhs Qᵀ element (kk, i) at
+    // queries[i * dim + kk] (row stride 1, column stride dim). The slices do not overlap.
     unsafe {
         gemm::gemm(
-            nq,
             nm,
+            nq,
             dim,
             dst.as_mut_ptr(),
-            1,
             nm as isize,
-            false,
-            queries.as_ptr(),
             1,
-            dim as isize,
-            map.as_ptr(),
+            false,
+            map_t.as_ptr(),
+            nm as isize,
+            1,
+            queries.as_ptr(),
             dim as isize,
             1,
             0.0f32,
@@ -483,16 +503,19 @@ impl TopCandidates {
         let (norm_chunks, dot_chunks) =
             (map_norms.chunks_exact(LANES), neg2_dots.chunks_exact(LANES));
         let tail_start = map_norms.len() - norm_chunks.remainder().len();
+        let threshold = self.threshold;
         for (c, (mn, d)) in norm_chunks.zip(dot_chunks).enumerate() {
+            let (Ok(mn), Ok(d)) = (<&[f32; LANES]>::try_from(mn), <&[f32; LANES]>::try_from(d))
+            else {
+                unreachable!("chunks_exact yields chunks of LANES")
+            };
             let mut approx = [0f32; LANES];
+            let mut hit = false;
             for l in 0..LANES {
                 approx[l] = q_norm + mn[l] + d[l];
+                hit |= approx[l] < threshold;
             }
-            let mut low = [f32::INFINITY; LANES];
-            for l in 0..LANES {
-                low[l] = low[l].min(approx[l]);
-            }
-            if low.iter().fold(f32::INFINITY, |a, &b| a.min(b)) < self.threshold {
+            if hit {
                 for (l, &a) in approx.iter().enumerate() {
                     self.offer(a, first + c * LANES + l);
                 }
