@@ -822,15 +822,9 @@ fn write_reports(dir: &Path, report: &TrainRadarReport, cfg: &TrainRadarConfig) 
         md.push_str("## Recall@1 (Table 2 layout)\n\n");
         md.push_str(&table2_markdown(&report.sets)?);
         md.push('\n');
+        md.push_str("\n## Recall@N per evaluation set\n");
         for s in &report.sets {
-            md.push_str(&format!(
-                "\n## {} ({}): {} map, {} queries, {} evaluated\n\n",
-                s.set,
-                s.dataset,
-                s.num_map,
-                s.num_queries,
-                s.num_evaluated().unwrap_or(0)
-            ));
+            md.push('\n');
             md.push_str(&s.recall_markdown());
             md.push('\n');
             for radius in &cfg.eval.recall.radii_m {
