@@ -221,43 +221,119 @@ fn col2im_add<T: WithDType>(g: &CylConvGeom, dcol: &[T], dx: &mut [T]) {
     }
 }
 
+/// Padded copy of one image, `(Ci, H + 2p, W + 2p)`: circular along the width, zeros
+/// along the height.
+fn pad_image<T: WithDType>(g: &CylConvGeom, x: &[T], xp: &mut Vec<T>) {
+    let (p, hp, wp, hw) = (g.pad, g.h + 2 * g.pad, g.w + 2 * g.pad, g.h * g.w);
+    let zero = T::from_f64(0.0);
+    xp.clear();
+    xp.resize(g.ci * hp * wp, zero);
+    for ci in 0..g.ci {
+        let xc = &x[ci * hw..(ci + 1) * hw];
+        for ih in 0..g.h {
+            let src = &xc[ih * g.w..(ih + 1) * g.w];
+            let dst = &mut xp[(ci * hp + ih + p) * wp..][..wp];
+            dst[p..p + g.w].copy_from_slice(src);
+            dst[..p].copy_from_slice(&src[g.w - p..]);
+            dst[p + g.w..].copy_from_slice(&src[..p]);
+        }
+    }
+}
+
+/// Stride-1 forward of one image without im2col: `k²` GEMMs, one per kernel tap, each
+/// reading a shifted strided view of the padded image (`Co × Ci` times `Ci × N'`) and
+/// accumulating into `acc` (`Co × N'`, rows of the padded width), then compacted to `ob`.
+fn fwd_shifted<T: WithDType>(
+    g: &CylConvGeom,
+    xb: &[T],
+    w: &[T],
+    ob: &mut [T],
+    xp: &mut Vec<T>,
+    acc: &mut Vec<T>,
+    par: Parallelism,
+) {
+    let (k, hp, wp) = (g.k, g.h + 2 * g.pad, g.w + 2 * g.pad);
+    let n = (g.ho - 1) * wp + g.wo;
+    pad_image(g, xb, xp);
+    acc.resize(g.co * n, T::from_f64(0.0));
+    let kk = k * k;
+    for kh in 0..k {
+        for kw in 0..k {
+            let tap = kh * k + kw;
+            let lhs = View {
+                data: &w[tap..],
+                rs: g.ci * kk,
+                cs: kk,
+            };
+            let rhs = View {
+                data: &xp[kh * wp + kw..],
+                rs: hp * wp,
+                cs: 1,
+            };
+            matmul(g.co, n, g.ci, acc, tap > 0, lhs, rhs, par);
+        }
+    }
+    let npix = g.npix();
+    for co in 0..g.co {
+        let src = &acc[co * n..];
+        let dst = &mut ob[co * npix..(co + 1) * npix];
+        for oh in 0..g.ho {
+            dst[oh * g.wo..(oh + 1) * g.wo].copy_from_slice(&src[oh * wp..oh * wp + g.wo]);
+        }
+    }
+}
+
 fn parallel_batch(b: usize) -> bool {
     b > 1 && rayon::current_num_threads() > 1
 }
 
-/// Forward: `out[b] = W (Co × CiKK) · im2col(x[b])`.
+/// Forward: `out[b] = W (Co × CiKK) · im2col(x[b])`; stride-1 kernels larger than 1 use
+/// shifted GEMMs over a padded copy instead of im2col.
 pub(crate) fn fwd<T: WithDType>(g: &CylConvGeom, x: &[T], w: &[T]) -> Vec<T> {
     let mut out = vec![T::from_f64(0.0); g.b * g.out_img()];
     let (kd, npix) = (g.kdim(), g.npix());
-    let one = |col: &mut Vec<T>, xb: &[T], ob: &mut [T], par: Parallelism| {
-        let rhs: &[T] = if g.is_pointwise() {
-            xb
+    let shifted = g.stride == 1 && g.k > 1;
+    let one = |bufs: &mut (Vec<T>, Vec<T>), xb: &[T], ob: &mut [T], par: Parallelism| {
+        if g.is_pointwise() {
+            matmul(
+                g.co,
+                npix,
+                kd,
+                ob,
+                false,
+                View::rm(w, kd),
+                View::rm(xb, npix),
+                par,
+            );
+        } else if shifted {
+            fwd_shifted(g, xb, w, ob, &mut bufs.0, &mut bufs.1, par);
         } else {
+            let col = &mut bufs.0;
             col.resize(kd * npix, T::from_f64(0.0));
             im2col(g, xb, col);
-            col
-        };
-        matmul(
-            g.co,
-            npix,
-            kd,
-            ob,
-            false,
-            View::rm(w, kd),
-            View::rm(rhs, npix),
-            par,
-        );
+            matmul(
+                g.co,
+                npix,
+                kd,
+                ob,
+                false,
+                View::rm(w, kd),
+                View::rm(col, npix),
+                par,
+            );
+        }
     };
     if parallel_batch(g.b) {
         out.par_chunks_mut(g.out_img())
             .zip(x.par_chunks(g.in_img()))
-            .for_each_init(Vec::new, |col, (ob, xb)| {
-                one(col, xb, ob, Parallelism::None)
-            });
+            .for_each_init(
+                || (Vec::new(), Vec::new()),
+                |bufs, (ob, xb)| one(bufs, xb, ob, Parallelism::None),
+            );
     } else {
-        let mut col = Vec::new();
+        let mut bufs = (Vec::new(), Vec::new());
         for (ob, xb) in out.chunks_mut(g.out_img()).zip(x.chunks(g.in_img())) {
-            one(&mut col, xb, ob, outer_parallelism());
+            one(&mut bufs, xb, ob, outer_parallelism());
         }
     }
     out
