@@ -273,8 +273,9 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
             )));
         }
         std::fs::create_dir_all(&run_dir).map_err(|e| ExperimentError::io(&run_dir, e))?;
-        write_toml(&run_dir.join(CONFIG_FILE), cfg)?;
     }
+    // The resolved config (on resume: the run's own, with the new epoch count if any).
+    write_toml(&run_dir.join(CONFIG_FILE), cfg)?;
     let resume = match &req.resume {
         Some(dir) => {
             let path = dir.join(CHECKPOINT_FILE);

@@ -173,6 +173,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
     // Resume to 3 epochs: one more epoch, metrics continue.
     let mut cfg3 = cfg.clone();
     cfg3.train.epochs = 3;
+    let cfg3_written = cfg3.clone();
     let resumed = run(&TrainRadarRequest {
         config: cfg3,
         resume: Some(run_dir.clone()),
@@ -181,6 +182,8 @@ fn train_radar_runs_end_to_end_and_resumes() {
     })
     .unwrap();
     assert_eq!(resumed.epochs, 3);
+    let back3: TrainRadarConfig = load_toml_or_default(Some(&run_dir.join("config.toml"))).unwrap();
+    assert_eq!(back3, cfg3_written);
     let recs3 = lines(&run_dir.join("metrics.jsonl"));
     assert_eq!(
         recs3.iter().map(|r| r.epoch).collect::<Vec<_>>(),
