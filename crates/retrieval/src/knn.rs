@@ -397,8 +397,26 @@ fn check_dims(map: &Descriptors, queries: &Descriptors, k: usize) -> Result<usiz
 }
 
 /// Σ (a_i − b_i)² accumulated in f64 (8 interleaved partial sums, then a fixed-order
-/// reduction): the distance both searches rank by.
+/// reduction): the distance both searches rank by. The AVX-512 build of the same code
+/// (picked at run time) performs the same operations in the same order, so it returns the
+/// same bits as the portable one.
 fn exact_squared_distance(a: &[f32], b: &[f32]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F, checked just above.
+        return unsafe { exact_squared_distance_avx512(a, b) };
+    }
+    exact_squared_distance_lanes(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn exact_squared_distance_avx512(a: &[f32], b: &[f32]) -> f64 {
+    exact_squared_distance_lanes(a, b)
+}
+
+#[inline(always)]
+fn exact_squared_distance_lanes(a: &[f32], b: &[f32]) -> f64 {
     let mut acc = [0f64; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -499,6 +517,28 @@ impl TopCandidates {
     /// scanned in chunks of 16 whose minimum (computed lane-wise, so it vectorises) is
     /// compared with the threshold first; most chunks are skipped without a branch per item.
     fn push_row(&mut self, q_norm: f32, map_norms: &[f32], neg2_dots: &[f32], first: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F, checked just above.
+            return unsafe { self.push_row_avx512(q_norm, map_norms, neg2_dots, first) };
+        }
+        self.push_row_lanes(q_norm, map_norms, neg2_dots, first)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn push_row_avx512(
+        &mut self,
+        q_norm: f32,
+        map_norms: &[f32],
+        neg2_dots: &[f32],
+        first: usize,
+    ) {
+        self.push_row_lanes(q_norm, map_norms, neg2_dots, first)
+    }
+
+    #[inline(always)]
+    fn push_row_lanes(&mut self, q_norm: f32, map_norms: &[f32], neg2_dots: &[f32], first: usize) {
         const LANES: usize = 16;
         let (norm_chunks, dot_chunks) =
             (map_norms.chunks_exact(LANES), neg2_dots.chunks_exact(LANES));
