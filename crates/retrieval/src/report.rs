@@ -194,6 +194,16 @@ pub fn table2_markdown(reports: &[EvaluationReport]) -> Result<String> {
             rows.push((m.method.clone(), m.rotation, m.label()));
         }
     }
+    // Group the rotation variants under their method, in order of first appearance.
+    let mut methods: Vec<String> = Vec::new();
+    for (name, _, _) in &rows {
+        if !methods.contains(name) {
+            methods.push(name.clone());
+        }
+    }
+    let method_rank = |name: &str| methods.iter().position(|m| *m == name);
+    let mut rows = rows;
+    rows.sort_by_key(|(name, rot, _)| (method_rank(name), *rot != QueryRotation::None));
     let mut out = String::from("| Method |");
     let mut rule = String::from("|---|");
     for r in reports {
