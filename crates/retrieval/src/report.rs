@@ -202,7 +202,6 @@ pub fn table2_markdown(reports: &[EvaluationReport]) -> Result<String> {
         }
     }
     let method_rank = |name: &str| methods.iter().position(|m| *m == name);
-    let mut rows = rows;
     rows.sort_by_key(|(name, rot, _)| (method_rank(name), *rot != QueryRotation::None));
     let mut out = String::from("| Method |");
     let mut rule = String::from("|---|");
