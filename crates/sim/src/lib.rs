@@ -95,7 +95,7 @@ fn scale_params(scale: Scale) -> ScaleParams {
         Scale::Small => ScaleParams {
             standstill_s: 8.0,
             gap_s: 3.0,
-            lidar_stride: 10,
+            lidar_stride: 15,
             stops_per_km: 0.7,
             uturn_s: 5.0,
         },
@@ -313,7 +313,8 @@ fn prepare_out(out: &Path, sequences: &[String]) -> Result<()> {
     Ok(())
 }
 
-fn pose_rows(plan: &SequencePlan, spec: &PresetSpec) -> Vec<PoseRow> {
+/// The pose rows written for `plan` (real-frame coordinates).
+pub fn pose_rows(plan: &SequencePlan, spec: &PresetSpec) -> Vec<PoseRow> {
     plan.pose_times
         .iter()
         .map(|&t| {
@@ -422,9 +423,15 @@ pub fn radar_model(cfg: &SynthConfig, preset: Preset) -> RadarModel {
         rc.ring_bins = 20;
         rc.ring_fade_bins = 15;
         rc.ring_db = 40.0;
-        RadarModel::new(&rc, rc.robotcar_bins, rc.robotcar_bin_m, 13)
+        RadarModel::new(&rc, rc.robotcar_bins, rc.robotcar_bin_m, 13, true)
     } else {
-        RadarModel::new(&cfg.radar, cfg.radar.mulran_bins, cfg.radar.mulran_bin_m, 7)
+        RadarModel::new(
+            &cfg.radar,
+            cfg.radar.mulran_bins,
+            cfg.radar.mulran_bin_m,
+            7,
+            false,
+        )
     }
 }
 
@@ -580,7 +587,7 @@ fn write_sequence(
         radar_scans,
         lidar_scans,
         poses: rows.len(),
-        duration_s: plan.timeline.duration(),
+        duration_s: (plan.timeline.duration() * 1000.0).round() / 1000.0,
         route_length_m: scene.route.length(),
     })
 }

@@ -254,8 +254,8 @@ pub fn spec(preset: Preset) -> PresetSpec {
                 zones,
                 water: None,
                 bridge_spacing: 0.0,
-                tiny: (175.0, 60.0),
-                small: (0.0, 2800.0),
+                tiny: (185.0, 35.0),
+                small: (0.0, 2000.0),
                 cruise: 10.0,
                 // 2019-08-20 05:43 UTC and 2019-08-22 06:11 UTC.
                 start_ns: [unix_ns(18_128, 5, 43, 0), unix_ns(18_130, 6, 11, 0)],
@@ -288,8 +288,8 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, campus())],
             water: None,
             bridge_spacing: 0.0,
-            tiny: (300.0, 50.0),
-            small: (0.0, 1200.0),
+            tiny: (300.0, 35.0),
+            small: (150.0, 700.0),
             cruise: 7.0,
             // 2019-06-20 and 2019-06-22.
             start_ns: [unix_ns(18_067, 4, 10, 0), unix_ns(18_069, 5, 2, 0)],
@@ -315,8 +315,8 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, river())],
             water: Some((1.0, 0.0, 3050.0)),
             bridge_spacing: 950.0,
-            tiny: (300.0, 60.0),
-            small: (0.0, 1500.0),
+            tiny: (300.0, 40.0),
+            small: (150.0, 900.0),
             cruise: 11.0,
             // 2019-08-02 and 2019-08-16.
             start_ns: [unix_ns(18_110, 3, 30, 0), unix_ns(18_124, 7, 45, 0)],
@@ -343,8 +343,8 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, city())],
             water: None,
             bridge_spacing: 0.0,
-            tiny: (190.0, 50.0),
-            small: (0.0, 1100.0),
+            tiny: (200.0, 35.0),
+            small: (0.0, 700.0),
             cruise: 6.5,
             // 2019-01-15 13:06:37 and 2019-01-18 14:14:42 UTC (the traversal names).
             start_ns: [unix_ns(17_911, 13, 6, 37), unix_ns(17_914, 14, 14, 42)],
@@ -1002,7 +1002,7 @@ pub fn terrain(layout: &Layout, seed: u64) -> impl Fn(f32, f32) -> u8 + Sync + '
         // Patches of vegetation, rubble and uneven ground return strongly.
         let patchy = value_noise(x / 5.0, y / 5.0, seed ^ 0x99);
         let patch = if patchy > 0.6 {
-            (patchy - 0.6) / 0.4 * 110.0
+            (patchy - 0.6) / 0.4 * 100.0
         } else {
             0.0
         };

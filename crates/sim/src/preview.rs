@@ -15,7 +15,13 @@ use crate::{radar_day, radar_model, Result, SequencePlan};
 
 /// Renders a polar scan (azimuth-major, `bins` per azimuth, `bin_m` each) as a square
 /// Cartesian grey image of `size` pixels covering `±max_r` metres, forward up.
-pub fn cartesian(scan: &RadarScan, bin_m: f64, max_r: f64, size: usize) -> Vec<u8> {
+pub fn cartesian(
+    scan: &RadarScan,
+    bin_m: f64,
+    max_r: f64,
+    size: usize,
+    clockwise: bool,
+) -> Vec<u8> {
     let na = scan.azimuth_ns.len();
     let mut img = vec![0u8; size * size];
     for py in 0..size {
@@ -28,7 +34,9 @@ pub fn cartesian(scan: &RadarScan, bin_m: f64, max_r: f64, size: usize) -> Vec<u
             if b >= scan.bins {
                 continue;
             }
-            let az = left.atan2(fwd).rem_euclid(std::f64::consts::TAU);
+            let az = (if clockwise { -left } else { left })
+                .atan2(fwd)
+                .rem_euclid(std::f64::consts::TAU);
             let a = ((az / std::f64::consts::TAU * na as f64) as usize).min(na - 1);
             let v = scan.data[a * scan.bins + b] as u32;
             img[py * size + px] = (v * 3).min(255) as u8;
@@ -67,7 +75,7 @@ pub fn write_previews(
             &mut rng,
         );
         let size = 800;
-        let img = cartesian(&scan, bin_m, 100.0, size);
+        let img = cartesian(&scan, bin_m, 100.0, size, model.clockwise());
         let rgb: Vec<u8> = img.iter().flat_map(|&v| [v, v, v]).collect();
         writer::write_png_rgb(
             &dir.join(format!("{name}_radar.png")),

@@ -65,12 +65,21 @@ pub struct RadarModel {
     exp_table: Vec<f32>,
     rayleigh_table: Vec<f32>,
     db_lut: Vec<u8>,
+    azimuth_sign: f64,
 }
 
 impl RadarModel {
     /// A model with `bins` range bins of `bin_m`; `encoder_offset` is the first azimuth's
-    /// encoder value (7 for MulRan, 13 for RobotCar).
-    pub fn new(cfg: &RadarConfig, bins: usize, bin_m: f64, encoder_offset: u16) -> RadarModel {
+    /// encoder value (7 for MulRan, 13 for RobotCar); `clockwise` is the rotation sense of
+    /// increasing azimuths seen from above (MulRan: counter-clockwise; RobotCar: clockwise,
+    /// as in the Oxford SDK).
+    pub fn new(
+        cfg: &RadarConfig,
+        bins: usize,
+        bin_m: f64,
+        encoder_offset: u16,
+        clockwise: bool,
+    ) -> RadarModel {
         let sigma = cfg.beam_width_deg.to_radians() / 2.355;
         let k = cfg.sub_rays;
         let sub: Vec<(f32, f32)> = (0..k)
@@ -141,6 +150,7 @@ impl RadarModel {
             })
             .collect();
         RadarModel {
+            azimuth_sign: if clockwise { -1.0 } else { 1.0 },
             db_lut,
             bins,
             bin_m: bin_m as f32,
@@ -157,6 +167,11 @@ impl RadarModel {
             exp_table,
             rayleigh_table,
         }
+    }
+
+    /// Whether increasing azimuths turn clockwise seen from above.
+    pub fn clockwise(&self) -> bool {
+        self.azimuth_sign < 0.0
     }
 
     /// Range bins per azimuth.
@@ -192,7 +207,7 @@ impl RadarModel {
             azimuth_ns.push(t_ns);
             let enc = ((self.encoder_offset as f64 + a as f64 * step).round() as u32 % 5600) as u16;
             encoder.push(enc);
-            let theta = enc as f64 / 5600.0 * std::f64::consts::TAU;
+            let theta = self.azimuth_sign * enc as f64 / 5600.0 * std::f64::consts::TAU;
             let pose = timeline.pose((t_ns - t0_ns) as f64 * 1e-9);
             echo.iter_mut().for_each(|e| *e = 0.0);
             for &(off, w) in &self.sub {
@@ -357,7 +372,7 @@ mod tests {
     fn wall_appears_at_its_range_and_occludes_what_is_behind() {
         let (raster, tl) = setup();
         let cfg = RadarConfig::default();
-        let m = RadarModel::new(&cfg, cfg.mulran_bins, cfg.mulran_bin_m, 7);
+        let m = RadarModel::new(&cfg, cfg.mulran_bins, cfg.mulran_bin_m, 7, false);
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let scan = m.render(
             &raster,
