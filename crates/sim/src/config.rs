@@ -381,7 +381,8 @@ impl SynthConfig {
                 "must be finite, noise >= 0, reference > 0",
             );
         }
-        for (field, l) in [("lidar", &self.lidar)] {
+        {
+            let (field, l) = ("lidar", &self.lidar);
             if l.beams == 0 || l.columns == 0 {
                 return bad(field, "beams and columns must be positive");
             }
