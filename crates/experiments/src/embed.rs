@@ -16,7 +16,7 @@ pub use radarloc_polar::NormalizeConfig;
 use radarloc_polar::{normalize, read_downsampled};
 use radarloc_radar_net::candle_core::{DType, Device, Tensor};
 use radarloc_radar_net::weights::load_radarloc;
-use radarloc_radar_net::{RadarLoc, RadarNetError};
+use radarloc_radar_net::RadarLoc;
 pub use radarloc_radar_net::{RadarLocConfig, RadarLocVariant};
 
 use crate::error::{ExperimentError, Result};
@@ -63,10 +63,6 @@ pub struct EmbedSummary {
     pub out: PathBuf,
     /// Row-order file (images only).
     pub names: Option<PathBuf>,
-}
-
-fn net_err(e: RadarNetError) -> ExperimentError {
-    ExperimentError::Invalid(e.to_string())
 }
 
 fn candle_err(
@@ -199,7 +195,7 @@ fn write_descriptors(out: &Path, desc: &Tensor) -> Result<()> {
 }
 
 fn descriptors(net: &RadarLoc, x: &Tensor) -> Result<Tensor> {
-    net.forward_t(x, false).map_err(net_err)
+    Ok(net.forward_t(x, false)?)
 }
 
 /// Computes RadarLoc descriptors in eval mode and writes them to `options.out`.
@@ -211,8 +207,7 @@ pub fn embed_radar(options: &EmbedOptions) -> Result<EmbedSummary> {
         ));
     }
     options.normalize.validate()?;
-    let net = load_radarloc(&options.weights, &options.network, DType::F32, &Device::Cpu)
-        .map_err(net_err)?;
+    let net = load_radarloc(&options.weights, &options.network, DType::F32, &Device::Cpu)?;
     let (desc, names) = match &options.input {
         EmbedInput::Tensor(path) => {
             let x = read_input_tensor(path)?;

@@ -18,6 +18,10 @@ pub enum ExperimentError {
     #[error(transparent)]
     Metric(#[from] radarloc_metric::MetricError),
 
+    /// The radar network (weights, input, kernels).
+    #[error(transparent)]
+    RadarNet(#[from] radarloc_radar_net::RadarNetError),
+
     /// Retrieval, evaluation or reports.
     #[error(transparent)]
     Retrieval(#[from] radarloc_retrieval::RetrievalError),
