@@ -78,9 +78,12 @@ def scancontext(map_g, query_g):
 
 
 def main():
+    which = sys.argv[1] if len(sys.argv) > 1 else "all"  # all | knn | scancontext
     rng = np.random.default_rng(0)
     results = []
     try:
+        if which == "scancontext":
+            raise ImportError
         import faiss
 
         faiss.omp_set_num_threads(2)
@@ -96,7 +99,12 @@ def main():
         results.append({"name": "faiss_flat_l2_6000x6000x256_k25", "seconds": med(search, n=5, w=1),
                         "version": faiss.__version__})
     except ImportError:
-        print("faiss not installed: skipping the kNN peer", file=sys.stderr)
+        if which != "scancontext":
+            print("faiss not installed: skipping the kNN peer", file=sys.stderr)
+    if which == "knn":
+        for r in results:
+            print(json.dumps(r))
+        return
 
     map_g, query_g = random_grids(rng, 2000), random_grids(rng, 2000)
     results.append({"name": "numpy_scancontext_2000x2000", "seconds": med(lambda: scancontext(map_g, query_g), n=3, w=1),

@@ -1,33 +1,44 @@
 #!/usr/bin/env bash
 # Runs the retrieval criterion benches and their peers (faiss-cpu flat L2, NumPy ScanContext)
-# back to back on the same machine and prints the ratios. Peer-only: never part of the tests.
+# on the same machine and prints the ratios. The machine is shared and its load drifts, so
+# each pair is measured ROUNDS times back to back (peer, then Rust) and the median of the
+# per-round ratios is reported. Peer-only: never part of the tests.
 #
 #   python3 -m venv /tmp/venv-peers && /tmp/venv-peers/bin/pip install numpy faiss-cpu
-#   bash benches/peers/run_retrieval_peers.sh            # PEERS_PYTHON overrides the interpreter
+#   bash benches/peers/run_retrieval_peers.sh      # PEERS_PYTHON, ROUNDS (default 3) override
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 py=${PEERS_PYTHON:-/tmp/venv-peers/bin/python}
 target=${CARGO_TARGET_DIR:-$root/target}
+rounds=${ROUNDS:-3}
+export OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 MKL_NUM_THREADS=2
 
-echo "== peers ($py)"
-peers=$(OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 MKL_NUM_THREADS=2 "$py" "$root/benches/peers/retrieval_peers.py")
-echo "$peers"
+(cd "$root" && cargo bench -p radarloc-retrieval --bench retrieval --no-run)
+median_s() { "$py" -c 'import json,sys; print(json.load(open(sys.argv[1]))["median"]["point_estimate"]/1e9)' "$1"; }
+peer_s() { "$py" "$root/benches/peers/retrieval_peers.py" "$1" | "$py" -c 'import json,sys; print(json.loads(sys.stdin.readline())["seconds"])'; }
 
-echo "== cargo bench -p radarloc-retrieval --bench retrieval"
-(cd "$root" && cargo bench -p radarloc-retrieval --bench retrieval -- --noplot)
+knn_pairs=""; sc_pairs=""
+for round in $(seq "$rounds"); do
+  f=$(peer_s knn)
+  (cd "$root" && cargo bench -q -p radarloc-retrieval --bench retrieval -- --noplot knn/ >/dev/null)
+  r=$(median_s "$target/criterion/knn/6000x6000x256_k25/new/estimates.json")
+  echo "round $round kNN 6000x6000x256 k=25: faiss $f s, rust $r s"
+  knn_pairs="$knn_pairs $f:$r"
+  n=$(peer_s scancontext)
+  (cd "$root" && cargo bench -q -p radarloc-retrieval --bench retrieval -- --noplot scancontext/ >/dev/null)
+  s=$(median_s "$target/criterion/scancontext/2000x2000/new/estimates.json")
+  echo "round $round ScanContext 2000x2000: numpy $n s, rust $s s"
+  sc_pairs="$sc_pairs $n:$s"
+done
 
-PEERS="$peers" TARGET="$target" "$py" - <<'PY'
-import json, os
-peers = {p["name"]: p for p in map(json.loads, os.environ["PEERS"].splitlines())}
-def rust(name):
-    with open(os.path.join(os.environ["TARGET"], "criterion", name, "new", "estimates.json")) as f:
-        return json.load(f)["median"]["point_estimate"] / 1e9
-knn = rust("knn/6000x6000x256_k25")
-sc = rust("scancontext/2000x2000")
-print("\n== ratios (same run)")
-if "faiss_flat_l2_6000x6000x256_k25" in peers:
-    f = peers["faiss_flat_l2_6000x6000x256_k25"]["seconds"]
-    print(f"kNN 6000x6000x256 k=25: rust {knn:.3f} s, faiss {f:.3f} s, rust/faiss = {knn / f:.2f} (target <= 0.8)")
-n = peers["numpy_scancontext_2000x2000"]["seconds"]
-print(f"ScanContext 2000x2000: rust {sc:.3f} s = {2000 / sc:.0f} scans/s, numpy {n:.3f} s = {2000 / n:.0f} scans/s, speed-up {n / sc:.1f}x")
+"$py" - "$knn_pairs" "$sc_pairs" <<'PY'
+import statistics, sys
+knn = [tuple(map(float, p.split(":"))) for p in sys.argv[1].split()]
+sc = [tuple(map(float, p.split(":"))) for p in sys.argv[2].split()]
+r = statistics.median(rust / faiss for faiss, rust in knn)
+print(f"\nkNN rust/faiss per round: {', '.join(f'{b / a:.2f}' for a, b in knn)}; median {r:.2f} (target <= 0.8)")
+s = statistics.median(numpy / rust for numpy, rust in sc)
+rs = statistics.median(2000 / rust for _, rust in sc)
+ns = statistics.median(2000 / numpy for numpy, _ in sc)
+print(f"ScanContext: rust {rs:.0f} scans/s, numpy {ns:.0f} scans/s (medians); speed-up per round median {s:.1f}x")
 PY
