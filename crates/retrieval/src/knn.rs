@@ -322,24 +322,25 @@ impl DescriptorIndex {
         for (qi, top) in tops.into_iter().enumerate() {
             let query = &block[qi * dim..(qi + 1) * dim];
             let mut candidates = top.into_sorted(); // ascending approx
-            let exact_needed = candidates.len() < self.map.len() && {
-                // Rounding-error bound of the GEMM form relative to the exact distance
-                // (dot products and norms: γ_d (‖q‖ + ‖m‖)², plus the three f32 adds),
-                // with a safety factor of 2 that also covers the f64 reference.
-                let q_norm = f64::from(q_norms[qi]).sqrt();
-                let unit = f64::from(f32::EPSILON) / 2.0;
-                let bound = 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2);
-                let kth = f64::from(candidates[k - 1].0);
-                let last = f64::from(candidates[candidates.len() - 1].0);
-                // Any true top-k neighbour has approx <= kth + 2 * bound; if the list does
-                // not reach beyond that, a neighbour may have been cut: scan exactly.
-                last <= kth + 2.0 * bound
-            };
+                                                    // Rounding-error bound of the GEMM form relative to the exact distance (dot
+                                                    // products and norms: γ_d (‖q‖ + ‖m‖)², plus the three f32 adds), with a safety
+                                                    // factor of 2 that also covers the f64 reference.
+            let q_norm = f64::from(q_norms[qi]).sqrt();
+            let unit = f64::from(f32::EPSILON) / 2.0;
+            let bound = 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2);
+            // Any true top-k neighbour has approx <= kth + 2 * bound.
+            let reach = f64::from(candidates[k - 1].0) + 2.0 * bound;
+            let last = f64::from(candidates[candidates.len() - 1].0);
+            // If the list does not reach beyond that, a neighbour may have been cut: scan
+            // exactly. (When the list holds the whole map nothing was cut.)
+            let exact_needed = candidates.len() < self.map.len() && last <= reach;
             let ranked = if exact_needed {
                 exact_top_k(&self.map, query, k)
             } else {
+                // Only candidates within reach can be in the top k (the first k always are).
                 let mut exact: Vec<(f64, usize)> = candidates
                     .drain(..)
+                    .take_while(|&(a, _)| f64::from(a) <= reach)
                     .map(|(_, i)| (exact_squared_distance(query, self.map.row(i)), i))
                     .collect();
                 exact.sort_by(cmp_neighbour);
