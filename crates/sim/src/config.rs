@@ -245,7 +245,7 @@ impl Default for RadarConfig {
             reflectivity_span_db: 106.0,
             gain_reference_m: 40.0,
             gain_exponent: 0.45,
-            noise_scale: 3.6,
+            noise_scale: 3.0,
             ring_bins: 5,
             ring_fade_bins: 5,
             ring_db: 28.0,

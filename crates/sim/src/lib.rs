@@ -93,10 +93,10 @@ fn scale_params(scale: Scale) -> ScaleParams {
             uturn_s: 2.0,
         },
         Scale::Small => ScaleParams {
-            standstill_s: 8.0,
+            standstill_s: 5.0,
             gap_s: 3.0,
-            lidar_stride: 15,
-            stops_per_km: 0.7,
+            lidar_stride: 20,
+            stops_per_km: 0.4,
             uturn_s: 5.0,
         },
         Scale::Paper => ScaleParams {
@@ -130,7 +130,7 @@ pub fn day_plan(spec: &PresetSpec, len: f64, day: usize, scale: Scale, seed: u64
         vec![(0.0, len)]
     } else {
         let s1 = 0.55 * len;
-        let s2 = (s1 + (0.12 * len).min(300.0)).min(len);
+        let s2 = (s1 + (0.08 * len).min(300.0)).min(len);
         vec![(0.0, s2), (s2, s1), (s1, len)]
     };
     let mut stops = vec![Stop {
@@ -245,6 +245,7 @@ pub fn day_raster(scene: &Scene, day: usize, seed: u64) -> Raster {
     raster.fill_terrain(presets::terrain(
         &layout,
         mix(seed, &[scene.spec.preset as u64, 3]),
+        day,
     ));
     for o in presets::objects_for_day(
         &scene.objects,
@@ -423,6 +424,9 @@ pub fn radar_model(cfg: &SynthConfig, preset: Preset) -> RadarModel {
         rc.ring_bins = 20;
         rc.ring_fade_bins = 15;
         rc.ring_db = 40.0;
+        // It is also a little more sensitive than the CIR204-H (brighter returns and floor).
+        rc.reflectivity_span_db += 5.0;
+        rc.noise_scale *= 1.25;
         RadarModel::new(&rc, rc.robotcar_bins, rc.robotcar_bin_m, 13, true)
     } else {
         RadarModel::new(

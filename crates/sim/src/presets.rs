@@ -51,6 +51,8 @@ pub struct Layout {
     pub one_day_per_km: f64,
     /// Terrain reflectivity: base and random spread.
     pub terrain: (u8, u8),
+    /// Reflectivity added at the strongest terrain patches (vegetation, rubble).
+    pub patches: f32,
 }
 
 /// A preset's world description.
@@ -104,6 +106,7 @@ fn urban() -> Layout {
         clutter_per_km: 25.0,
         one_day_per_km: 3.0,
         terrain: (28, 28),
+        patches: 100.0,
     }
 }
 
@@ -130,6 +133,7 @@ fn suburban() -> Layout {
         clutter_per_km: 10.0,
         one_day_per_km: 2.0,
         terrain: (30, 30),
+        patches: 100.0,
     }
 }
 
@@ -144,7 +148,7 @@ fn campus() -> Layout {
         gap: (6.0, 25.0),
         rows: 2,
         tree_spacing: (6.0, 16.0),
-        tree_prob: 0.7,
+        tree_prob: 0.4,
         regular: false,
         pole_spacing: 28.0,
         fence_prob: 0.25,
@@ -156,6 +160,7 @@ fn campus() -> Layout {
         clutter_per_km: 30.0,
         one_day_per_km: 3.0,
         terrain: (30, 30),
+        patches: 100.0,
     }
 }
 
@@ -182,6 +187,7 @@ fn river() -> Layout {
         clutter_per_km: 2.0,
         one_day_per_km: 2.0,
         terrain: (22, 18),
+        patches: 50.0,
     }
 }
 
@@ -208,6 +214,7 @@ fn city() -> Layout {
         clutter_per_km: 35.0,
         one_day_per_km: 4.0,
         terrain: (26, 26),
+        patches: 100.0,
     }
 }
 
@@ -255,7 +262,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
                 water: None,
                 bridge_spacing: 0.0,
                 tiny: (185.0, 35.0),
-                small: (0.0, 2000.0),
+                small: (700.0, 1400.0),
                 cruise: 10.0,
                 // 2019-08-20 05:43 UTC and 2019-08-22 06:11 UTC.
                 start_ns: [unix_ns(18_128, 5, 43, 0), unix_ns(18_130, 6, 11, 0)],
@@ -289,7 +296,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             water: None,
             bridge_spacing: 0.0,
             tiny: (300.0, 35.0),
-            small: (150.0, 700.0),
+            small: (150.0, 500.0),
             cruise: 7.0,
             // 2019-06-20 and 2019-06-22.
             start_ns: [unix_ns(18_067, 4, 10, 0), unix_ns(18_069, 5, 2, 0)],
@@ -316,7 +323,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             water: Some((1.0, 0.0, 3050.0)),
             bridge_spacing: 950.0,
             tiny: (300.0, 40.0),
-            small: (150.0, 900.0),
+            small: (150.0, 650.0),
             cruise: 11.0,
             // 2019-08-02 and 2019-08-16.
             start_ns: [unix_ns(18_110, 3, 30, 0), unix_ns(18_124, 7, 45, 0)],
@@ -344,7 +351,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             water: None,
             bridge_spacing: 0.0,
             tiny: (200.0, 35.0),
-            small: (0.0, 700.0),
+            small: (0.0, 500.0),
             cruise: 6.5,
             // 2019-01-15 13:06:37 and 2019-01-18 14:14:42 UTC (the traversal names).
             start_ns: [unix_ns(17_911, 13, 6, 37), unix_ns(17_914, 14, 14, 42)],
@@ -989,9 +996,12 @@ pub fn objects_for_day(objects: &[Object], day: usize, seed: u64) -> Vec<Object>
     out
 }
 
-/// Terrain reflectivity: smooth value noise (8 m) times per-cell roughness.
-pub fn terrain(layout: &Layout, seed: u64) -> impl Fn(f32, f32) -> u8 + Sync + '_ {
+/// Terrain reflectivity: smooth value noise (8 m) times per-cell roughness, plus patches of
+/// which a quarter changes from day to day (vegetation, puddles, snow).
+pub fn terrain(layout: &Layout, seed: u64, day: usize) -> impl Fn(f32, f32) -> u8 + Sync + '_ {
     let (base, spread) = layout.terrain;
+    let patches = layout.patches;
+    let day_seed = seed ^ 0x5151_0000 ^ ((day as u64 + 1) << 20);
     move |x: f32, y: f32| {
         let coarse = value_noise(x / 8.0, y / 8.0, seed);
         let fine = hash01(
@@ -1000,9 +1010,10 @@ pub fn terrain(layout: &Layout, seed: u64) -> impl Fn(f32, f32) -> u8 + Sync + '
             seed ^ 0x77,
         );
         // Patches of vegetation, rubble and uneven ground return strongly.
-        let patchy = value_noise(x / 5.0, y / 5.0, seed ^ 0x99);
+        let patchy = 0.75 * value_noise(x / 5.0, y / 5.0, seed ^ 0x99)
+            + 0.25 * value_noise(x / 5.0, y / 5.0, day_seed);
         let patch = if patchy > 0.6 {
-            (patchy - 0.6) / 0.4 * 100.0
+            (patchy - 0.6) / 0.4 * patches
         } else {
             0.0
         };

@@ -39,7 +39,7 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Writes an 8-bit grey PNG.
 pub fn write_png_gray(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
     let mut buf = Vec::with_capacity(pixels.len() / 2);
-    PngEncoder::new_with_quality(&mut buf, CompressionType::Level(1), FilterType::NoFilter)
+    PngEncoder::new_with_quality(&mut buf, CompressionType::Level(1), FilterType::Adaptive)
         .write_image(pixels, width, height, ExtendedColorType::L8)
         .map_err(|source| SimError::Png {
             path: path.to_path_buf(),
