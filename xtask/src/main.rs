@@ -8,7 +8,10 @@ mod commands;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "cargo xtask", about = "radarloc-rs: radar place recognition without PyTorch")]
+#[command(
+    name = "cargo xtask",
+    about = "radarloc-rs: radar place recognition without PyTorch"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
