@@ -104,12 +104,10 @@ fn train_radar_runs_end_to_end_and_resumes() {
 
     // Every evaluation set, with the three methods and both rotation variants.
     let names: Vec<&str> = report.sets.iter().map(|s| s.set.as_str()).collect();
-    for want in ["Sejong"] {
-        assert!(
-            names.iter().any(|n| n.eq_ignore_ascii_case(want)),
-            "{want} not evaluated: {names:?}"
-        );
-    }
+    assert!(
+        names.iter().any(|n| n.eq_ignore_ascii_case("sejong")),
+        "Sejong not evaluated: {names:?}"
+    );
     assert!(
         report.sets.iter().any(|s| s.dataset == "robotcar"),
         "no RobotCar set: {names:?}"
