@@ -14,6 +14,10 @@ pub enum ExperimentError {
     #[error(transparent)]
     Polar(#[from] radarloc_polar::PolarError),
 
+    /// Generating the synthetic world.
+    #[error(transparent)]
+    Sim(#[from] radarloc_sim::SimError),
+
     /// Metric learning / training.
     #[error(transparent)]
     Metric(#[from] radarloc_metric::MetricError),

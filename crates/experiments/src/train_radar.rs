@@ -384,9 +384,7 @@ fn prepare_data(req: &TrainRadarRequest) -> Result<(PathBuf, Vec<DatasetKind>)> 
                     .map_err(|e| ExperimentError::Invalid(e.to_string()))?,
                 ..SynthConfig::default()
             };
-            ensure_synthetic(&synth, &dir).map_err(|e| {
-                ExperimentError::Invalid(format!("synthetic data in {}: {e}", dir.display()))
-            })?;
+            ensure_synthetic(&synth, &dir)?;
             dir
         }
     };
