@@ -256,19 +256,13 @@ pub struct PrepareSummary {
     pub notes: Vec<String>,
 }
 
+/// A sequence's kept readings, split once: outside / inside its test regions (without
+/// regions, everything is a test reading and none is a training one).
 struct PreparedSequence {
     name: String,
-    selection: Selection,
-    regions: Option<TestRegions>,
-}
-
-impl PreparedSequence {
-    fn split(&self) -> (Vec<Reading>, Vec<Reading>) {
-        match &self.regions {
-            Some(r) => r.split(&self.selection.kept),
-            None => (Vec::new(), self.selection.kept.clone()),
-        }
-    }
+    has_regions: bool,
+    train: Vec<Reading>,
+    test: Vec<Reading>,
 }
 
 /// Runs `prepare` on `data_root`. `sensors` overrides `config.sensors` when given.
@@ -317,19 +311,24 @@ pub fn prepare(
             } else {
                 (0, 0)
             };
+            let Selection { kept, counts } = selection;
+            let (train, test) = match &regions {
+                Some(r) => r.split(&kept),
+                None => (Vec::new(), kept),
+            };
             let p = PreparedSequence {
                 name,
-                selection,
-                regions,
+                has_regions: regions.is_some(),
+                train,
+                test,
             };
-            let (train, test) = p.split();
             summary.sequences.push(SequenceSummary {
                 name: p.name.clone(),
                 sensor,
-                counts: p.selection.counts,
-                has_test_regions: p.regions.is_some(),
-                train_readings: train.len(),
-                test_readings: test.len(),
+                counts,
+                has_test_regions: p.has_regions,
+                train_readings: p.train.len(),
+                test_readings: p.test.len(),
                 images_written,
                 images_up_to_date,
             });
@@ -368,11 +367,10 @@ fn write_train_tuples(
 ) -> Result<()> {
     let mut readings = Vec::new();
     let mut names = Vec::new();
-    for p in prepared.iter().filter(|p| p.regions.is_some()) {
-        let (train, _) = p.split();
-        if !train.is_empty() {
+    for p in prepared.iter().filter(|p| p.has_regions) {
+        if !p.train.is_empty() {
             names.push(p.name.clone());
-            readings.extend(train);
+            readings.extend_from_slice(&p.train);
         }
     }
     if readings.is_empty() {
@@ -422,8 +420,7 @@ fn write_eval_sets(
             ));
             continue;
         };
-        let (_, map_test) = map.split();
-        let (_, query_test) = query.split();
+        let (map_test, query_test) = (&map.test, &query.test);
         if map_test.is_empty() || query_test.is_empty() {
             summary.notes.push(format!(
                 "{sensor}: pair `{}` skipped: no reading inside the test regions of {}",
@@ -436,7 +433,7 @@ fn write_eval_sets(
             ));
             continue;
         }
-        let set = EvaluationSet::build(&pair.name, &map_test, &query_test, config.eval)?;
+        let set = EvaluationSet::build(&pair.name, map_test, query_test, config.eval)?;
         let path = eval_set_path(data_root, kind, sensor, &pair.name);
         set.save(&path)?;
         summary.eval_sets.push(EvalSetSummary {
