@@ -1,0 +1,20 @@
+//! LiDAR branch of RadarLoc: the MinkLoc sparse network and its point preprocessing.
+//!
+//! * [`preprocess`]: validation (empty / NaN clouds), ground removal (z below −0.9 m for
+//!   MulRan), polar (1° × 0.3 m × 0.2 m) and Cartesian quantisers, range limits; the
+//!   result is a [`VoxelCloud`] whose every voxel has the constant feature 1.
+//! * [`augment`]: seeded training augmentation (jitter, point removal, translation, block
+//!   erasing, rotation about z, axis flip).
+//!
+//! The crate sees no path and no experiment config: callers pass points and plain configs.
+
+pub mod augment;
+mod error;
+pub mod preprocess;
+
+pub use augment::{augment, PointAugmentConfig};
+pub use error::{LidarNetError, Result};
+pub use preprocess::{
+    preprocess, quantize, remove_ground, validate_points, xyz, PreprocessConfig, QuantizerConfig,
+    VoxelCloud,
+};
