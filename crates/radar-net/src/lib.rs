@@ -6,6 +6,8 @@
 //!   are ([`weights::load_radarloc`]).
 //! * [`kernels`]: cylindrical convolution and the kernel = stride transposed convolution as
 //!   candle custom ops (CPU, f32/f64) with their own backward passes.
+//! * [`Vgg16NetVlad`]: the VGG-16/NetVLAD baseline (cylindrical VGG-16 trunk, [`NetVlad`],
+//!   linear projection) on the same convolution kernels.
 //! * [`stock`]: the same ops with stock candle ops, the trusted (slow) reference.
 //!
 //! Input: `(B, 1, H, W)` normalised polar images, H = range rows, W = azimuth columns
@@ -18,9 +20,13 @@ mod config;
 mod error;
 pub mod kernels;
 mod model;
+pub mod netvlad;
 pub mod stock;
+pub mod vgg;
 pub mod weights;
 
 pub use config::{ConvKernels, RadarLocConfig, RadarLocVariant};
 pub use error::{RadarNetError, Result};
 pub use model::{is_buffer, BasicBlock, BatchNorm2d, CylConv2d, Eca, Gem, RadarLoc, Stages};
+pub use netvlad::NetVlad;
+pub use vgg::{Vgg16NetVlad, Vgg16NetVladConfig};
