@@ -1,0 +1,246 @@
+//! The hand-written CPU kernels: gather → GEMM → scatter per kernel offset.
+//!
+//! Forward (and the input gradient, which is the same computation over the transposed rule
+//! book with transposed weights) partitions the *output rows* into blocks; one rayon task owns
+//! a block and runs every offset for it, so the scatter-add never races and each block's
+//! output rows stay in cache while all offsets accumulate into them. The weight gradient
+//! splits every offset's pairs into chunks, computes a partial `Xᵀ · dY` per chunk and sums
+//! the partials per offset (again without shared writes).
+
+use crate::kmap::RuleBook;
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+/// `dst (m × n) = [dst +] lhs (m × k) · rhs (k × n)`, all given by (row, column) strides.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    dst_rs: usize,
+    accumulate: bool,
+    lhs: &[f32],
+    lhs_rs: usize,
+    lhs_cs: usize,
+    rhs: &[f32],
+    rhs_rs: usize,
+    rhs_cs: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let fits =
+        |len: usize, r: usize, c: usize, rs: usize, cs: usize| (r - 1) * rs + (c - 1) * cs < len;
+    assert!(fits(dst.len(), m, n, dst_rs, 1), "gemm dst too small");
+    if k == 0 {
+        if !accumulate {
+            for r in 0..m {
+                dst[r * dst_rs..r * dst_rs + n].fill(0.0);
+            }
+        }
+        return;
+    }
+    assert!(
+        fits(lhs.len(), m, k, lhs_rs, lhs_cs) && fits(rhs.len(), k, n, rhs_rs, rhs_cs),
+        "gemm operand too small"
+    );
+    // SAFETY: the three strided matrices were checked above to lie inside their slices; `dst`
+    // is a unique borrow and cannot alias the shared `lhs` / `rhs`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::None,
+        );
+    }
+}
+
+/// Output rows per task: enough tasks for load balance, blocks small enough to stay in cache.
+fn block_rows(n_out: usize, cout: usize) -> usize {
+    let threads = rayon::current_num_threads().max(1);
+    let by_balance = n_out.div_ceil(4 * threads);
+    let by_cache = (64 * 1024 / (4 * cout.max(1))).max(32);
+    by_balance.clamp(16, by_cache.max(16))
+}
+
+/// `y (n_out × cout) = Σ_k scatter_k(gather_k(x) · W_k)` over the rule book `rb`.
+///
+/// `w` holds `kvol` matrices; with `transpose_w = false` matrix `k` is `W_k (cin × cout)`
+/// row-major, with `transpose_w = true` the stored matrix is `(cout × cin)` and its transpose
+/// is used (the input gradient of the forward conv over the same weights).
+pub(crate) fn conv_rules(
+    rb: &RuleBook,
+    x: &[f32],
+    cin: usize,
+    w: &[f32],
+    cout: usize,
+    transpose_w: bool,
+) -> Vec<f32> {
+    let n_out = rb.n_out;
+    let mut y = vec![0f32; n_out * cout];
+    if n_out == 0 || cout == 0 {
+        return y;
+    }
+    let wk = cin * cout;
+    let (w_rs, w_cs) = if transpose_w { (1, cin) } else { (cout, 1) };
+    let bs = block_rows(n_out, cout);
+    y.par_chunks_mut(bs * cout).enumerate().for_each_init(
+        || (Vec::<f32>::new(), Vec::<f32>::new()),
+        |(ga, gc), (bi, yb)| {
+            let lo = bi * bs;
+            let rows = yb.len() / cout;
+            let hi = lo + rows;
+            if let Some(id) = rb.identity {
+                matmul(
+                    rows,
+                    cout,
+                    cin,
+                    yb,
+                    cout,
+                    false,
+                    &x[lo * cin..hi * cin],
+                    cin,
+                    1,
+                    &w[id * wk..(id + 1) * wk],
+                    w_rs,
+                    w_cs,
+                );
+            }
+            for k in 0..rb.kvol {
+                let r = rb.range_for(k, lo as u32, hi as u32);
+                let n = r.len();
+                if n == 0 {
+                    continue;
+                }
+                let (ins, outs) = (&rb.inp[r.clone()], &rb.out[r]);
+                ga.clear();
+                ga.reserve(n * cin);
+                for &i in ins {
+                    let i = i as usize;
+                    ga.extend_from_slice(&x[i * cin..(i + 1) * cin]);
+                }
+                gc.resize(n * cout, 0.0);
+                matmul(
+                    n,
+                    cout,
+                    cin,
+                    gc,
+                    cout,
+                    false,
+                    ga,
+                    cin,
+                    1,
+                    &w[k * wk..(k + 1) * wk],
+                    w_rs,
+                    w_cs,
+                );
+                for (j, &o) in outs.iter().enumerate() {
+                    let o = o as usize - lo;
+                    let dst = &mut yb[o * cout..(o + 1) * cout];
+                    for (d, s) in dst.iter_mut().zip(&gc[j * cout..(j + 1) * cout]) {
+                        *d += *s;
+                    }
+                }
+            }
+        },
+    );
+    y
+}
+
+/// Weight gradient: `dW_k (cin × cout) = gather_k(x)ᵀ · gather_k(dy)` over the pairs of `rb`
+/// (input rows index `x`, output rows index `dy`). Returns `kvol · cin · cout` values.
+pub(crate) fn conv_weight_grad(
+    rb: &RuleBook,
+    x: &[f32],
+    cin: usize,
+    dy: &[f32],
+    cout: usize,
+) -> Vec<f32> {
+    let wk = cin * cout;
+    let mut dw = vec![0f32; rb.kvol * wk];
+    if wk == 0 {
+        return dw;
+    }
+    let threads = rayon::current_num_threads().max(1);
+    let total = rb.pairs().max(1);
+    let chunk = total.div_ceil(4 * threads).max(512);
+    // tasks: (offset, pair range); the identity offset reads rows directly
+    let mut tasks: Vec<(usize, usize, usize)> = Vec::new();
+    for k in 0..rb.kvol {
+        let n = if rb.identity == Some(k) {
+            rb.n_out
+        } else {
+            rb.starts[k + 1] - rb.starts[k]
+        };
+        let mut a = 0;
+        while a < n {
+            let b = (a + chunk).min(n);
+            tasks.push((k, a, b));
+            a = b;
+        }
+    }
+    let partials: Vec<(usize, Vec<f32>)> = tasks
+        .par_iter()
+        .map(|&(k, a, b)| {
+            let mut part = vec![0f32; wk];
+            let n = b - a;
+            if rb.identity == Some(k) {
+                matmul(
+                    cin,
+                    cout,
+                    n,
+                    &mut part,
+                    cout,
+                    false,
+                    &x[a * cin..b * cin],
+                    1,
+                    cin,
+                    &dy[a * cout..b * cout],
+                    cout,
+                    1,
+                );
+            } else {
+                let s = rb.starts[k];
+                let (ins, outs) = (&rb.inp[s + a..s + b], &rb.out[s + a..s + b]);
+                let mut ga = Vec::with_capacity(n * cin);
+                for &i in ins {
+                    let i = i as usize;
+                    ga.extend_from_slice(&x[i * cin..(i + 1) * cin]);
+                }
+                let mut gd = Vec::with_capacity(n * cout);
+                for &o in outs {
+                    let o = o as usize;
+                    gd.extend_from_slice(&dy[o * cout..(o + 1) * cout]);
+                }
+                matmul(
+                    cin, cout, n, &mut part, cout, false, &ga, 1, cin, &gd, cout, 1,
+                );
+            }
+            (k, part)
+        })
+        .collect();
+    for (k, p) in partials {
+        for (d, s) in dw[k * wk..(k + 1) * wk].iter_mut().zip(&p) {
+            *d += *s;
+        }
+    }
+    dw
+}

@@ -1,0 +1,95 @@
+//! Sparse 3-D convolution on candle — what MinkowskiEngine does for MinkLoc, in plain Rust:
+//! no CUDA, no C++ build.
+//!
+//! # Pieces
+//!
+//! - [`quantize`] turns float points into unique integer voxels (`floor(p / step)` per axis,
+//!   sorted by (x, y, z)) and the point → voxel map.
+//! - [`CoordinateSet`] holds batched coordinates `(batch, x, y, z)` with a hash index over
+//!   their (batch, x, y) columns. Build one with [`CoordinateSet::new`] (rows in any order,
+//!   explicit batch size) or [`CoordinateSet::from_samples`] (one `Vec<[i32; 3]>` per
+//!   sample). It is shared by `Arc` among all tensors on it, like MinkowskiEngine's
+//!   coordinate manager, and owns the caches: coarser sets ([`CoordinateSet::downsample`])
+//!   and kernel maps ([`CoordinateSet::kernel_map`]) per kernel size, stride and output set.
+//!   Layers on the same coordinates, and forward and backward, share one map; a new set (a
+//!   new batch) rebuilds them, as in training.
+//! - [`SparseTensor`] = `Arc<CoordinateSet>` + candle features `(N, C)`;
+//!   [`SparseTensor::add`] / [`add`] (residual, same coordinates), [`relu`].
+//! - Layers built from a [`candle_nn::VarBuilder`]:
+//!   - [`SparseConv3d::new`]`(cin, cout, kernel, stride, bias, vb)` + `forward(&x)`:
+//!     kernel 1 = 1×1×1, stride 1 = submanifold (output coordinates = input), stride > 1 =
+//!     strided onto `x.coords().downsample(stride)` (= `unique(floor(c / stride))`).
+//!   - [`SparseConvTranspose3d::new`]`(cin, cout, kernel, stride, bias, vb)` +
+//!     `forward(&x, &target_coords)`: back onto a known finer set (e.g. the set `x` was
+//!     downsampled from), reusing that strided conv's kernel map.
+//!   - Parameters: `weight` of shape `(kernel³, C_in, C_out)` (MinkowskiEngine's layout;
+//!     offset index `(kx · K + ky) · K + kz`), optional `bias (C_out)`. Kernel offsets per
+//!     axis are `k − (K − 1) / 2`: centred for odd K, `{0, 1}` for K = 2; output `o` reads
+//!     input `stride · o + offset` (spconv's and MinkowskiEngine's convention for these
+//!     kernels). Weights: Kaiming normal (fan-in `K³ · C_in`), bias zero.
+//!   - [`SparseBatchNorm::new`]`(c, vb)` + `forward_t(&x, train)`: momentum 0.1, eps 1e-5;
+//!     `weight`, `bias`, buffers `running_mean`, `running_var` in the VarMap.
+//! - Pooling per sample, all `(B, C)`: [`global_avg_pool`], [`global_max_pool`],
+//!   [`gem_pool`]`(x, p, eps)` (`p` a 1-element tensor); [`broadcast_mul`]`(x, (B, C))` for
+//!   ECA channel attention.
+//! - Low level: [`sparse_conv`] / [`sparse_conv_transpose`] (candle custom ops over an
+//!   `Arc<KernelMap>`), [`KernelMap`] / [`RuleBook`] (pair counts for FLOP accounting).
+//!
+//! Errors are [`SparseError`] (convertible to and from `candle_core::Error`).
+//!
+//! # Empty and tiny inputs
+//!
+//! Convolutions, ReLU, add and eval-mode batch norm accept empty sets (and samples without
+//! voxels) and return empty outputs. Training batch norm needs ≥ 2 voxels
+//! ([`SparseError::TooFewVoxels`]); the poolings need every sample to have a voxel
+//! ([`SparseError::EmptySample`]); [`quantize`] rejects an empty cloud
+//! ([`SparseError::EmptyPointCloud`]). Coordinates must fit 18 bits per axis
+//! ([`AXIS_MIN`]`..=`[`AXIS_MAX`]) and batch indices 10 bits ([`MAX_BATCH`] samples).
+//!
+//! # The kernel
+//!
+//! Kernel maps are built output-centric over (batch, x, y) columns: per output column and
+//! (kx, ky) one hash lookup of the input column, then a merge along z — K² lookups per column
+//! instead of K³ per voxel — in parallel over column chunks. For every offset the map stores
+//! (input row, output row) pairs sorted by output row; the submanifold centre is an implicit
+//! identity (a plain GEMM). The conv runs gather → GEMM (`gemm` crate) → scatter-add per
+//! offset, with the *output rows partitioned into blocks*, one rayon task per block running
+//! all offsets: the scatter never races (spconv's CPU scatter does), and the block stays in
+//! cache. The input gradient is the same kernel over the map grouped by input row (built once
+//! on first use, cached in the map; for odd submanifold kernels it is the mirrored map) with
+//! transposed weights; the weight gradient sums per-chunk `Xᵀ · dY` partials per offset.
+//! f32 only.
+//!
+//! # A `cuda` feature (not implemented: no GPU here)
+//!
+//! A GPU path would add a `cuda` cargo feature, off by default, that enables
+//! `candle-core/cuda` and a `build.rs` compiling `kernels/*.cu` to PTX only under
+//! `cfg(feature = "cuda")` (as candle's custom-op example does), so the CPU build never needs
+//! nvcc. It would reuse the same structures: [`RuleBook`]'s flat `starts` / `inp` / `out`
+//! arrays upload once per map (lazily, cached beside the CPU copy in the [`KernelMap`], keyed
+//! by device) and each custom op gains `cuda_fwd`: per offset a gather kernel into a
+//! contiguous buffer, a cuBLAS SGEMM with `W_k`, and a scatter-add kernel — race-free without
+//! atomics because each offset's output rows are unique and the offsets run one after another
+//! on a stream (or all offsets at once with atomics / a segmented reduction keyed by the same
+//! output-sorted order). The weight gradient becomes one batched GEMM over offsets. Kernel-map
+//! building would move to the GPU last (a GPU hash table over the same packed 64-bit keys);
+//! until then the maps are built on the CPU and uploaded.
+
+mod coords;
+mod error;
+mod hash;
+mod kernel;
+mod kmap;
+mod nn;
+mod ops;
+mod tensor;
+
+pub use coords::{quantize, CoordinateSet, Quantized, AXIS_MAX, AXIS_MIN, MAX_BATCH};
+pub use error::{Result, SparseError};
+pub use kmap::{KernelMap, RuleBook};
+pub use nn::{
+    broadcast_mul, gem_pool, global_avg_pool, global_max_pool, SparseBatchNorm, SparseConv3d,
+    SparseConvTranspose3d,
+};
+pub use ops::{sparse_conv, sparse_conv_transpose};
+pub use tensor::{add, relu, SparseTensor};

@@ -1,0 +1,220 @@
+//! The sparse convolution as candle custom ops: forward, input gradient and weight gradient,
+//! all carrying the same `Arc<KernelMap>`.
+
+use crate::kernel::{conv_rules, conv_weight_grad};
+use crate::kmap::{KernelMap, RuleBook};
+use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use std::sync::Arc;
+
+/// Which way a kernel map is applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Dir {
+    /// A conv: reads the map's input set, writes its output set.
+    Conv,
+    /// A transposed conv: reads the map's output set, writes its input set.
+    Transposed,
+}
+
+fn rules(map: &KernelMap, dir: Dir) -> (&RuleBook, &RuleBook) {
+    match dir {
+        Dir::Conv => (map.forward_rules(), map.backward_rules()),
+        Dir::Transposed => (map.backward_rules(), map.forward_rules()),
+    }
+}
+
+fn slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
+    let data = match s {
+        CpuStorage::F32(d) => d.as_slice(),
+        other => bail!(
+            "{op}: only f32 is supported, got {:?}",
+            candle_core::backend::BackendStorage::dtype(other)
+        ),
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&data[a..b]),
+        None => bail!(
+            "{op}: operand must be contiguous (strides {:?})",
+            l.stride()
+        ),
+    }
+}
+
+fn check_w(op: &str, w: &[usize], kvol: usize) -> Result<(usize, usize)> {
+    match *w {
+        [k, ci, co] if k == kvol => Ok((ci, co)),
+        _ => bail!("{op}: weight must be (kernel³ = {kvol}, c_in, c_out), got {w:?}"),
+    }
+}
+
+/// `(feats (N_in, C_in), weight (K³, C_in, C_out)) -> (N_out, C_out)`.
+struct SparseConvOp {
+    map: Arc<KernelMap>,
+    dir: Dir,
+}
+
+impl CustomOp2 for SparseConvOp {
+    fn name(&self) -> &'static str {
+        "sparse-conv3d"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (f, _) = rules(&self.map, self.dir);
+        let (ci, co) = check_w(self.name(), l2.dims(), f.kvol)?;
+        if l1.dims() != [f.n_in, ci] {
+            bail!(
+                "{}: features must be ({}, {ci}), got {:?}",
+                self.name(),
+                f.n_in,
+                l1.dims()
+            )
+        }
+        let x = slice(s1, l1, self.name())?;
+        let w = slice(s2, l2, self.name())?;
+        let y = conv_rules(f, x, ci, w, co, false);
+        Ok((CpuStorage::F32(y), Shape::from((f.n_out, co))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let dx = if x.track_op() {
+            Some(grad.apply_op2_no_bwd(
+                w,
+                &SparseConvBwdInput {
+                    map: self.map.clone(),
+                    dir: self.dir,
+                },
+            )?)
+        } else {
+            None
+        };
+        let dw = if w.track_op() {
+            Some(x.apply_op2_no_bwd(
+                &grad,
+                &SparseConvBwdWeight {
+                    map: self.map.clone(),
+                    dir: self.dir,
+                },
+            )?)
+        } else {
+            None
+        };
+        Ok((dx, dw))
+    }
+}
+
+/// `(dy (N_out, C_out), weight) -> dx (N_in, C_in)`.
+struct SparseConvBwdInput {
+    map: Arc<KernelMap>,
+    dir: Dir,
+}
+
+impl CustomOp2 for SparseConvBwdInput {
+    fn name(&self) -> &'static str {
+        "sparse-conv3d-bwd-input"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (_, b) = rules(&self.map, self.dir);
+        let (ci, co) = check_w(self.name(), l2.dims(), b.kvol)?;
+        if l1.dims() != [b.n_in, co] {
+            bail!(
+                "{}: gradient must be ({}, {co}), got {:?}",
+                self.name(),
+                b.n_in,
+                l1.dims()
+            )
+        }
+        let dy = slice(s1, l1, self.name())?;
+        let w = slice(s2, l2, self.name())?;
+        let dx = conv_rules(b, dy, co, w, ci, true);
+        Ok((CpuStorage::F32(dx), Shape::from((b.n_out, ci))))
+    }
+}
+
+/// `(x (N_in, C_in), dy (N_out, C_out)) -> dw (K³, C_in, C_out)`.
+struct SparseConvBwdWeight {
+    map: Arc<KernelMap>,
+    dir: Dir,
+}
+
+impl CustomOp2 for SparseConvBwdWeight {
+    fn name(&self) -> &'static str {
+        "sparse-conv3d-bwd-weight"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (f, _) = rules(&self.map, self.dir);
+        let (&[n_in, ci], &[n_out, co]) = (l1.dims(), l2.dims()) else {
+            bail!(
+                "{}: expected (N_in, C_in) and (N_out, C_out), got {:?} and {:?}",
+                self.name(),
+                l1.dims(),
+                l2.dims()
+            )
+        };
+        if n_in != f.n_in || n_out != f.n_out {
+            bail!(
+                "{}: map is {} -> {} rows, operands have {n_in} and {n_out}",
+                self.name(),
+                f.n_in,
+                f.n_out
+            )
+        }
+        let x = slice(s1, l1, self.name())?;
+        let dy = slice(s2, l2, self.name())?;
+        let dw = conv_weight_grad(f, x, ci, dy, co);
+        Ok((CpuStorage::F32(dw), Shape::from((f.kvol, ci, co))))
+    }
+}
+
+/// Sparse convolution of `feats (N_in, C_in)` with `weight (K³, C_in, C_out)` over `map`
+/// (reading the map's input set, writing its output set). Differentiable in both arguments.
+pub fn sparse_conv(feats: &Tensor, weight: &Tensor, map: &Arc<KernelMap>) -> Result<Tensor> {
+    feats.contiguous()?.apply_op2(
+        &weight.contiguous()?,
+        SparseConvOp {
+            map: map.clone(),
+            dir: Dir::Conv,
+        },
+    )
+}
+
+/// Transposed sparse convolution over `map` (reading the map's *output* set, writing its
+/// *input* set): `y[i] += x[o] · W_k` for every pair `(i, o, k)`. Differentiable in both.
+pub fn sparse_conv_transpose(
+    feats: &Tensor,
+    weight: &Tensor,
+    map: &Arc<KernelMap>,
+) -> Result<Tensor> {
+    feats.contiguous()?.apply_op2(
+        &weight.contiguous()?,
+        SparseConvOp {
+            map: map.clone(),
+            dir: Dir::Transposed,
+        },
+    )
+}
