@@ -26,6 +26,18 @@ pub enum ExperimentError {
     #[error(transparent)]
     RadarNet(#[from] radarloc_radar_net::RadarNetError),
 
+    /// A LiDAR scan the MinkLoc preprocessing rejects (empty, all ground, NaN, out of range).
+    #[error("{path}: {source}")]
+    Lidar {
+        path: PathBuf,
+        #[source]
+        source: radarloc_lidar_net::LidarNetError,
+    },
+
+    /// The LiDAR network (building, weights, batches).
+    #[error(transparent)]
+    LidarNet(#[from] radarloc_lidar_net::LidarNetError),
+
     /// Retrieval, evaluation or reports.
     #[error(transparent)]
     Retrieval(#[from] radarloc_retrieval::RetrievalError),

@@ -9,6 +9,7 @@ pub mod list_readings;
 pub mod prepare;
 pub mod show_scan;
 pub mod synth;
+pub mod train_lidar;
 pub mod train_radar;
 
 pub use error::{ExperimentError, Result};

@@ -172,7 +172,7 @@ pub fn erase_block<R: Rng>(points: &mut Vec<[f32; 3]>, cfg: &PointAugmentConfig,
     }
     let (ex, ey) = (hi[0] - lo[0], hi[1] - lo[1]);
     let area = ex * ey;
-    if !(area > 0.0) {
+    if area.is_nan() || area <= 0.0 {
         return;
     }
     let [s0, s1] = cfg.block_scale;

@@ -51,6 +51,9 @@ pub enum LidarNetError {
     /// A weights file does not hold the MinkLoc parameters.
     #[error("weights: {0}")]
     Weights(String),
+    /// A sparse tensor operation failed.
+    #[error(transparent)]
+    Sparse(#[from] radarloc_sparse::SparseError),
     /// A tensor operation failed.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),

@@ -6,14 +6,20 @@
 //! * [`augment`]: seeded training augmentation (jitter, point removal, translation, block
 //!   erasing, rotation about z, axis flip).
 //!
+//! * [`model`]: [`MinkLoc`] (conv0 5³, seven stride-2 levels with ECA basic blocks, a
+//!   top-down head from levels 5–7 to 256 channels, GeM) on the `sparse` crate, in train
+//!   and eval modes; [`MinkLocBatch`] puts quantised clouds on one coordinate set.
+//!
 //! The crate sees no path and no experiment config: callers pass points and plain configs.
 
 pub mod augment;
 mod error;
+pub mod model;
 pub mod preprocess;
 
 pub use augment::{augment, PointAugmentConfig};
 pub use error::{LidarNetError, Result};
+pub use model::{is_buffer, seeded_init, MinkLoc, MinkLocBatch, MinkLocConfig};
 pub use preprocess::{
     preprocess, quantize, remove_ground, validate_points, xyz, PreprocessConfig, QuantizerConfig,
     VoxelCloud,

@@ -19,6 +19,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{LidarNetError, Result};
 
+/// A point → quantiser-space map.
+type PointMap = fn([f32; 3]) -> [f32; 3];
+
 /// How points become voxel coordinates.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
@@ -88,34 +91,35 @@ impl QuantizerConfig {
         }
     }
 
-    /// Voxel coordinate of one point (no range check).
-    pub fn voxel(&self, p: [f32; 3]) -> [i32; 3] {
+    /// Quantiser steps per axis and the point → quantiser-space map: polar points become
+    /// (θ in [0, 360) degrees, horizontal distance, z), Cartesian ones stay as they are.
+    fn space(&self) -> ([f32; 3], PointMap) {
+        fn polar(p: [f32; 3]) -> [f32; 3] {
+            let mut theta = 180.0 + p[1].atan2(p[0]).to_degrees();
+            // atan2 = π exactly gives 360°: the same sector as -π.
+            if theta >= 360.0 {
+                theta -= 360.0;
+            }
+            [theta, (p[0] * p[0] + p[1] * p[1]).sqrt(), p[2]]
+        }
+        fn cartesian(p: [f32; 3]) -> [f32; 3] {
+            p
+        }
         match *self {
             QuantizerConfig::Polar {
                 sector_deg,
                 ring_m,
                 z_m,
-            } => {
-                let theta = 180.0 + p[1].atan2(p[0]).to_degrees();
-                let sectors = (360.0 / sector_deg).floor().max(1.0) as i32;
-                let mut s = (theta / sector_deg).floor() as i32;
-                // atan2 = π exactly gives 360°: the same sector as 0° (-π).
-                if s >= sectors {
-                    s = 0;
-                }
-                let dist = (p[0] * p[0] + p[1] * p[1]).sqrt();
-                [
-                    s,
-                    (dist / ring_m).floor() as i32,
-                    (p[2] / z_m).floor() as i32,
-                ]
-            }
-            QuantizerConfig::Cartesian { step_m } => [
-                (p[0] / step_m[0]).floor() as i32,
-                (p[1] / step_m[1]).floor() as i32,
-                (p[2] / step_m[2]).floor() as i32,
-            ],
+            } => ([sector_deg, ring_m, z_m], polar),
+            QuantizerConfig::Cartesian { step_m } => (step_m, cartesian),
         }
+    }
+
+    /// Voxel coordinate of one point (no range check).
+    pub fn voxel(&self, p: [f32; 3]) -> [i32; 3] {
+        let (steps, map) = self.space();
+        let q = map(p);
+        [0, 1, 2].map(|a| (f64::from(q[a]) / f64::from(steps[a])).floor() as i32)
     }
 }
 
@@ -168,17 +172,21 @@ impl PreprocessConfig {
             }
         }
         self.quantizer.validate()?;
-        // Every voxel index must stay far inside i32 (room for 7 stride-2 levels).
+        // Every voxel index must fit the sparse crate's coordinate range with room to spare.
         let steps: [f32; 3] = match self.quantizer {
             QuantizerConfig::Polar { ring_m, z_m, .. } => [1.0, ring_m, z_m],
             QuantizerConfig::Cartesian { step_m } => step_m,
         };
         let extent = self.max_range_m.max(self.max_abs_z_m);
-        if steps.iter().any(|s| extent / s > 1.0e8) {
+        let limit = radarloc_sparse::AXIS_MAX as f32 / 2.0;
+        if steps.iter().any(|s| extent / s > limit) {
             return Err(LidarNetError::config(
                 "PreprocessConfig",
                 "quantizer",
-                format!("steps {steps:?} give more than 1e8 voxels over {extent} m"),
+                format!(
+                    "steps {steps:?} give more than {limit} voxels per axis over {extent} m \
+                     (the sparse coordinate range)"
+                ),
             ));
         }
         Ok(())
@@ -251,23 +259,23 @@ pub fn remove_ground(points: &[[f32; 3]], ground_z: f32) -> Result<Vec<[f32; 3]>
 pub fn quantize(points: &[[f32; 3]], cfg: &PreprocessConfig) -> Result<VoxelCloud> {
     validate_points(points)?;
     let r2 = cfg.max_range_m * cfg.max_range_m;
-    let mut coords: Vec<[i32; 3]> = points
+    let (steps, map) = cfg.quantizer.space();
+    let inside: Vec<[f32; 3]> = points
         .iter()
         .filter(|p| p[0] * p[0] + p[1] * p[1] <= r2 && p[2].abs() <= cfg.max_abs_z_m)
-        .map(|p| cfg.quantizer.voxel(*p))
+        .map(|p| map(*p))
         .collect();
-    let dropped = points.len() - coords.len();
-    if coords.is_empty() {
+    let dropped = points.len() - inside.len();
+    if inside.is_empty() {
         return Err(LidarNetError::OutOfRange {
             points: points.len(),
             max_range_m: cfg.max_range_m,
             max_abs_z_m: cfg.max_abs_z_m,
         });
     }
-    coords.sort_unstable();
-    coords.dedup();
+    let q = radarloc_sparse::quantize(&inside, steps)?;
     Ok(VoxelCloud {
-        coords,
+        coords: q.coords,
         dropped_out_of_range: dropped,
     })
 }

@@ -1,0 +1,1039 @@
+//! `train-lidar`: the LiDAR branch of the paper. Train MinkLoc on the Sejong training split
+//! (outside the test regions) through the same generic trainer as RadarLoc, then evaluate
+//! it on every LiDAR evaluation set, with and without randomly rotated queries; optionally
+//! also on evaluation sets subsampled to given sizes (the radar sets' sizes, for
+//! `compare-radar-lidar`).
+//!
+//! With no data root the synthetic default (`small`, radar + LiDAR, MulRan presets) is
+//! generated into `<repo>/data/synthetic-small-lidar` if absent, and prepared. A run
+//! folder holds:
+//!
+//! ```text
+//! runs/<UTC time>/config.toml              the resolved configuration
+//! runs/<UTC time>/metrics.jsonl            one EpochRecord per line
+//! runs/<UTC time>/checkpoint.safetensors   weights + Adam moments + sampler/RNG state (atomic)
+//! runs/<UTC time>/weights.safetensors      weights only (MinkLoc3Dv2 state-dict names)
+//! runs/<UTC time>/report.json              every set's EvaluationReport + timings
+//! runs/<UTC time>/report.md                Recall@1 table + per-set Recall@N tables
+//! runs/<UTC time>/recall_<set>_<r>m.png    Recall@N plots
+//! ```
+//!
+//! A config file overrides the paper defaults key by key ([`TrainLidarConfig::from_toml`]):
+//! a partial `[train]` section keeps the LiDAR values of every key it does not name.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use radarloc_datasets::{
+    list_sequences, read_ouster_bin, DatasetKind, EvaluationSet, Reading, Sensor, TrainingTuples,
+};
+use radarloc_lidar_net::{
+    augment, is_buffer, quantize, remove_ground, seeded_init, xyz, LidarNetError, MinkLoc,
+    MinkLocBatch, MinkLocConfig, PointAugmentConfig, PreprocessConfig, VoxelCloud,
+};
+use radarloc_metric::{
+    AdamConfig, BatchSamplerConfig, BatchSource, BoxError, Checkpoint, CheckpointSink, Encoder,
+    EpochRecord, MultiStepConfig, PlaceTuples, TrainSet, TrainerConfig,
+};
+use radarloc_retrieval::{
+    recall_plot_png, DescriptorIndex, Descriptors, EvaluationReport, PlotConfig, QueryRotation,
+    RecallConfig, RecallEvaluator,
+};
+
+use crate::error::{ExperimentError, Result};
+use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
+use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
+
+/// File names inside a run folder (the same as `train-radar`'s).
+pub const CONFIG_FILE: &str = "config.toml";
+/// Metrics, one JSON line per epoch.
+pub const METRICS_FILE: &str = "metrics.jsonl";
+/// Resumable checkpoint.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// Weights only.
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
+/// Method name of the LiDAR model in reports.
+pub const METHOD: &str = "MinkLoc";
+/// Method name of the LiDAR model on the subsampled sets.
+pub const METHOD_SUBSAMPLED: &str = "MinkLoc (subsampled)";
+
+/// The trainer with the LiDAR values of the paper (../shared/reference.md, "Training"):
+/// 80 epochs, LR ×0.1 at 50, Adam lr 1e-3 / weight decay 1e-4, batches 32 → 64.
+pub fn lidar_trainer_defaults() -> TrainerConfig {
+    TrainerConfig {
+        epochs: 80,
+        optimizer: AdamConfig {
+            weight_decay: 1e-4,
+            ..AdamConfig::default()
+        },
+        schedule: MultiStepConfig {
+            milestones: vec![50],
+            gamma: 0.1,
+        },
+        sampler: BatchSamplerConfig {
+            batch_size: 32,
+            batch_size_limit: 64,
+            expansion_rate: 1.4,
+            expansion_threshold: 0.7,
+        },
+        ..TrainerConfig::default()
+    }
+}
+
+/// The synthetic default dataset of the LiDAR experiments.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LidarSyntheticConfig {
+    /// Scale of the generated world.
+    pub scale: Scale,
+    /// Seed of the world.
+    pub seed: u64,
+    /// Folder under the repository root.
+    pub folder: String,
+}
+
+impl Default for LidarSyntheticConfig {
+    fn default() -> Self {
+        Self {
+            scale: Scale::Small,
+            seed: 0,
+            folder: "data/synthetic-small-lidar".into(),
+        }
+    }
+}
+
+impl LidarSyntheticConfig {
+    /// The simulator request: the MulRan presets with radar and Ouster LiDAR.
+    pub fn synth_config(&self) -> Result<SynthConfig> {
+        Ok(SynthConfig {
+            presets: vec![Preset::Sejong, Preset::Kaist, Preset::Riverside],
+            scale: self.scale,
+            seed: self.seed,
+            sensors: Sensors::parse("radar,lidar")?,
+            ..SynthConfig::default()
+        })
+    }
+}
+
+/// Evaluation settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LidarEvalConfig {
+    /// Recall@N protocol (5 / 10 m, N ≤ 25, 20 m query filter).
+    pub recall: RecallConfig,
+    /// Clouds per descriptor batch.
+    pub batch_size: usize,
+    /// Seed of the random query rotations (about z, uniform in ±180°).
+    pub rotation_seed: u64,
+    /// Plot size.
+    pub plot: PlotConfig,
+}
+
+impl Default for LidarEvalConfig {
+    fn default() -> Self {
+        Self {
+            recall: RecallConfig::default(),
+            batch_size: 16,
+            rotation_seed: 1,
+            plot: PlotConfig::default(),
+        }
+    }
+}
+
+/// Configuration of `train-lidar` (paper defaults; `configs/minkloc.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainLidarConfig {
+    /// Network.
+    pub model: MinkLocConfig,
+    /// Trainer (LiDAR defaults: [`lidar_trainer_defaults`]).
+    pub train: TrainerConfig,
+    /// Training augmentation.
+    pub augment: PointAugmentConfig,
+    /// Ground removal and quantisation.
+    pub preprocess: PreprocessConfig,
+    /// `prepare` settings (readers, tuples, evaluation sets).
+    pub prepare: PrepareConfig,
+    /// Evaluation.
+    pub eval: LidarEvalConfig,
+    /// Synthetic default dataset.
+    pub synthetic: LidarSyntheticConfig,
+    /// Use at most this many training readings (0: all), taken evenly along the list.
+    pub max_train_readings: usize,
+}
+
+impl Default for TrainLidarConfig {
+    fn default() -> Self {
+        Self {
+            model: MinkLocConfig::default(),
+            train: lidar_trainer_defaults(),
+            augment: PointAugmentConfig::default(),
+            preprocess: PreprocessConfig::default(),
+            prepare: PrepareConfig {
+                sensors: vec![Sensor::Lidar],
+                ..PrepareConfig::default()
+            },
+            eval: LidarEvalConfig::default(),
+            synthetic: LidarSyntheticConfig::default(),
+            max_train_readings: 0,
+        }
+    }
+}
+
+/// Deep-merges `over` into `base` (tables key by key, other values replaced).
+pub fn merge_toml(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(existing) => merge_toml(existing, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
+}
+
+/// Parses `text` as overrides of `defaults` (key by key, nested tables included), so that a
+/// partial section keeps the defaults' values, not its type's own `Default`.
+pub fn overlay_toml<T>(defaults: &T, text: &str, path: &Path) -> Result<T>
+where
+    T: Serialize + serde::de::DeserializeOwned,
+{
+    let config_err = |message: String| ExperimentError::Config {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut base = toml::Value::try_from(defaults).map_err(|e| config_err(e.to_string()))?;
+    let over: toml::Table = toml::from_str(text).map_err(|e| config_err(e.to_string()))?;
+    merge_toml(&mut base, toml::Value::Table(over));
+    base.try_into()
+        .map_err(|e: toml::de::Error| config_err(e.to_string()))
+}
+
+impl TrainLidarConfig {
+    /// Reads a config file as overrides of the paper defaults.
+    pub fn from_toml(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
+        overlay_toml(&Self::default(), &text, path)
+    }
+
+    /// Checks what can be checked before any data is read.
+    pub fn validate(&self) -> Result<()> {
+        let bad =
+            |message: String| ExperimentError::Invalid(format!("train-lidar config: {message}"));
+        self.train.validate()?;
+        self.eval.recall.validate()?;
+        self.model
+            .validate()
+            .map_err(|e| bad(format!("[model] {e}")))?;
+        self.augment
+            .validate()
+            .map_err(|e| bad(format!("[augment] {e}")))?;
+        self.preprocess
+            .validate()
+            .map_err(|e| bad(format!("[preprocess] {e}")))?;
+        if self.eval.batch_size == 0 {
+            return Err(bad("[eval] batch_size must be at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Sizes to subsample an evaluation set to (`compare-radar-lidar`: the radar set's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SubsampleSpec {
+    /// Evaluation set name (e.g. `Sejong`).
+    pub set: String,
+    /// Map readings to keep.
+    pub map: usize,
+    /// Query readings to keep.
+    pub query: usize,
+}
+
+/// What `train-lidar` is asked to do.
+#[derive(Debug, Clone)]
+pub struct TrainLidarRequest {
+    /// The configuration (for a resumed run: the run's own `config.toml`).
+    pub config: TrainLidarConfig,
+    /// Dataset root (MulRan layout with `Ouster/`); `None`: the synthetic default.
+    pub data_root: Option<PathBuf>,
+    /// Repository root (synthetic data folder and `runs/`).
+    pub repo_root: PathBuf,
+    /// Run folder to create (default `runs/<UTC time>-lidar`).
+    pub run_dir: Option<PathBuf>,
+    /// Resume the run in this folder.
+    pub resume: Option<PathBuf>,
+    /// Also evaluate on these sets subsampled (evenly along each traversal) to these sizes.
+    pub subsample: Vec<SubsampleSpec>,
+}
+
+/// Recall@1 of one method on one set.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LidarRecall1 {
+    /// Evaluation set.
+    pub set: String,
+    /// Method.
+    pub method: String,
+    /// Rotation variant.
+    pub rotation: QueryRotation,
+    /// Recall@1 at 5 m.
+    pub at_5m: Option<f64>,
+    /// Recall@1 at 10 m.
+    pub at_10m: Option<f64>,
+}
+
+/// Speed figures of a run.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct LidarTimings {
+    /// Training scans per second over this call's epochs (load, augment, quantise, forward,
+    /// backward, Adam; the loader runs ahead on its own thread).
+    pub train_scans_per_s: f64,
+    /// Evaluation: milliseconds per scan for read + ground removal + quantisation.
+    pub eval_preprocess_ms_per_scan: f64,
+    /// Evaluation: milliseconds per scan of the network (eval mode, batched).
+    pub eval_network_ms_per_scan: f64,
+    /// Mean voxels per evaluated scan.
+    pub eval_mean_voxels: f64,
+}
+
+/// What a run did (also `report.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainLidarReport {
+    /// Run folder.
+    pub run_dir: PathBuf,
+    /// Data root used.
+    pub data_root: PathBuf,
+    /// Training readings.
+    pub train_readings: usize,
+    /// Validation readings.
+    pub val_readings: usize,
+    /// Epochs completed.
+    pub epochs: usize,
+    /// Final training loss.
+    pub final_train_loss: Option<f64>,
+    /// Final active-triplet fraction.
+    pub final_active_fraction: Option<f64>,
+    /// Seconds of data generation + preparation.
+    pub seconds_data: f64,
+    /// Seconds of training (this call).
+    pub seconds_train: f64,
+    /// Seconds of evaluation.
+    pub seconds_eval: f64,
+    /// Speed figures.
+    pub timings: LidarTimings,
+    /// Recall@1 table.
+    pub recall_at_1: Vec<LidarRecall1>,
+    /// Every set's full report (the subsampled ones named `<set> (subsampled)`).
+    pub sets: Vec<EvaluationReport>,
+}
+
+/// Runs the experiment.
+pub fn run(req: &TrainLidarRequest) -> Result<TrainLidarReport> {
+    let cfg = &req.config;
+    cfg.validate()?;
+    let started = Instant::now();
+
+    let run_dir = match (&req.resume, &req.run_dir) {
+        (Some(r), _) => r.clone(),
+        (None, Some(d)) => d.clone(),
+        (None, None) => req
+            .repo_root
+            .join("runs")
+            .join(format!("{}-lidar", utc_stamp())),
+    };
+    if req.resume.is_none() {
+        if run_dir.join(CHECKPOINT_FILE).exists() {
+            return Err(ExperimentError::Invalid(format!(
+                "{} already holds a run: pass --resume {} to continue it",
+                run_dir.display(),
+                run_dir.display()
+            )));
+        }
+        std::fs::create_dir_all(&run_dir).map_err(|e| ExperimentError::io(&run_dir, e))?;
+    }
+    crate::config::write_toml(&run_dir.join(CONFIG_FILE), cfg)?;
+    let resume = match &req.resume {
+        Some(dir) => {
+            let ck = load_checkpoint(&dir.join(CHECKPOINT_FILE))?;
+            truncate_metrics(&dir.join(METRICS_FILE), ck.epochs_done)?;
+            Some(ck)
+        }
+        None => None,
+    };
+    log::info!("train-lidar: run folder {}", run_dir.display());
+
+    let data_root = prepare_lidar_data(req.data_root.as_deref(), &req.repo_root, cfg)?;
+    let seconds_data = started.elapsed().as_secs_f64();
+
+    let tuples_path = train_tuples_path(&data_root, DatasetKind::Mulran, Sensor::Lidar);
+    let train_tuples = TrainingTuples::load(&tuples_path, &cfg.prepare.tuples)?;
+    let (train_readings, train_place) = subset(&train_tuples, cfg.max_train_readings)?;
+    let sets = load_lidar_sets(&data_root, cfg)?;
+    let val_readings: Vec<Reading> = sets
+        .iter()
+        .find(|s| s.name.eq_ignore_ascii_case("sejong"))
+        .or(sets.first())
+        .map(|s| s.map.iter().chain(&s.query).cloned().collect())
+        .unwrap_or_default();
+    let val_place = place_tuples(&TrainingTuples::build(&val_readings, cfg.prepare.tuples)?)?;
+    log::info!(
+        "train-lidar: {} training readings, {} validation readings",
+        train_readings.len(),
+        val_readings.len()
+    );
+    let train_source = LidarClouds::new(&train_readings, cfg);
+    let val_source = LidarClouds::new(&val_readings, cfg);
+
+    let encoder = LidarEncoder::new(&cfg.model, cfg.train.seed)?;
+    let mut sink = RunSink {
+        dir: run_dir.clone(),
+    };
+    let t0 = Instant::now();
+    let outcome = radarloc_metric::train(
+        &encoder,
+        TrainSet {
+            source: &train_source,
+            tuples: &train_place,
+        },
+        (val_place.len() >= 4).then_some(TrainSet {
+            source: &val_source,
+            tuples: &val_place,
+        }),
+        &cfg.train,
+        &mut sink,
+        resume.as_ref(),
+    )?;
+    let seconds_train = t0.elapsed().as_secs_f64();
+    let epochs = outcome
+        .checkpoint
+        .as_ref()
+        .map(|c| c.epochs_done)
+        .or(resume.as_ref().map(|c| c.epochs_done))
+        .unwrap_or(0);
+    if outcome.checkpoint.is_none() {
+        if let Some(ck) = &resume {
+            radarloc_metric::restore_variables(&encoder.variables(), &ck.model)?;
+        }
+    }
+    let (train_elems, train_secs) = outcome.records.iter().fold((0usize, 0f64), |(n, s), r| {
+        (n + r.train.elements, s + r.train.seconds)
+    });
+
+    let t1 = Instant::now();
+    let mut reports = Vec::new();
+    let mut speed = SpeedAcc::default();
+    for set in &sets {
+        let spec = req
+            .subsample
+            .iter()
+            .find(|s| s.set.eq_ignore_ascii_case(&set.name));
+        reports.extend(evaluate_set(&encoder, set, spec, cfg, &mut speed)?);
+    }
+    let seconds_eval = t1.elapsed().as_secs_f64();
+
+    let last = outcome.records.last();
+    let report = TrainLidarReport {
+        run_dir: run_dir.clone(),
+        data_root,
+        train_readings: train_readings.len(),
+        val_readings: val_readings.len(),
+        epochs,
+        final_train_loss: last.map(|r| r.train.loss),
+        final_active_fraction: last.map(|r| r.train.active_fraction),
+        seconds_data,
+        seconds_train,
+        seconds_eval,
+        timings: LidarTimings {
+            train_scans_per_s: if train_secs > 0.0 {
+                train_elems as f64 / train_secs
+            } else {
+                0.0
+            },
+            ..speed.finish()
+        },
+        recall_at_1: recall_table(&reports),
+        sets: reports,
+    };
+    write_reports(&run_dir, &report, cfg)?;
+    Ok(report)
+}
+
+/// Generates (synthetic default) and prepares the LiDAR data; returns the data root.
+pub fn prepare_lidar_data(
+    data_root: Option<&Path>,
+    repo_root: &Path,
+    cfg: &TrainLidarConfig,
+) -> Result<PathBuf> {
+    let root = match data_root {
+        Some(r) => r.to_path_buf(),
+        None => {
+            let dir = repo_root.join(&cfg.synthetic.folder);
+            ensure_synthetic(&cfg.synthetic.synth_config()?, &dir)?;
+            dir
+        }
+    };
+    if list_sequences(&root, DatasetKind::Mulran).is_err() {
+        return Err(ExperimentError::Invalid(format!(
+            "no MulRan sequence under {}: train-lidar trains on the Sejong training split",
+            root.display()
+        )));
+    }
+    let summary = prepare(
+        &root,
+        DatasetKind::Mulran,
+        &cfg.prepare,
+        Some(&[Sensor::Lidar]),
+    )?;
+    for note in &summary.notes {
+        log::info!("prepare mulran: {note}");
+    }
+    let tuples = train_tuples_path(&root, DatasetKind::Mulran, Sensor::Lidar);
+    if !tuples.is_file() {
+        return Err(ExperimentError::Invalid(format!(
+            "{} was not written: no MulRan sequence with test regions (Sejong) has LiDAR readings \
+             outside them (is there an Ouster/ folder?)",
+            tuples.display()
+        )));
+    }
+    Ok(root)
+}
+
+/// The prepared LiDAR evaluation sets of a data root (none: empty).
+pub fn load_lidar_sets(root: &Path, cfg: &TrainLidarConfig) -> Result<Vec<EvaluationSet>> {
+    let dir = prepared_dir(root, DatasetKind::Mulran, Sensor::Lidar);
+    if !dir.is_dir() {
+        return Ok(Vec::new());
+    }
+    match crate::prepare::load_eval_sets(
+        root,
+        DatasetKind::Mulran,
+        Sensor::Lidar,
+        &cfg.prepare.eval,
+    ) {
+        Ok(s) => Ok(s),
+        Err(ExperimentError::Invalid(_)) => Ok(Vec::new()),
+        Err(e) => Err(e),
+    }
+}
+
+fn subset(t: &TrainingTuples, max: usize) -> Result<(Vec<Reading>, PlaceTuples)> {
+    if max == 0 || t.len() <= max {
+        return Ok((t.readings.clone(), place_tuples(t)?));
+    }
+    let keep: Vec<usize> = (0..max).map(|i| i * t.len() / max).collect();
+    let readings: Vec<Reading> = keep.iter().map(|&i| t.readings[i].clone()).collect();
+    let sub = TrainingTuples::build(&readings, t.params)?;
+    Ok((readings, place_tuples(&sub)?))
+}
+
+fn place_tuples(t: &TrainingTuples) -> Result<PlaceTuples> {
+    Ok(PlaceTuples::new(
+        t.tuples.iter().map(|x| x.positives.clone()).collect(),
+        t.tuples.iter().map(|x| x.non_negatives.clone()).collect(),
+    )?)
+}
+
+fn lidar_error(path: &Path, source: LidarNetError) -> ExperimentError {
+    ExperimentError::Lidar {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Reads one scan and removes its ground (typed errors naming the file).
+pub fn read_cloud(path: &Path, cfg: &PreprocessConfig) -> Result<Vec<[f32; 3]>> {
+    let points = read_ouster_bin(path)?;
+    remove_ground(&xyz(&points), cfg.ground_z).map_err(|e| lidar_error(path, e))
+}
+
+/// Reads, (optionally) rotates about z by `angle` radians, and quantises one scan.
+pub fn load_voxels(path: &Path, cfg: &PreprocessConfig, angle: f32) -> Result<VoxelCloud> {
+    let mut pts = read_cloud(path, cfg)?;
+    if angle != 0.0 {
+        radarloc_lidar_net::preprocess::rotate_z(&mut pts, angle);
+    }
+    quantize(&pts, cfg).map_err(|e| lidar_error(path, e))
+}
+
+/// Training / validation clouds of a list of readings.
+pub struct LidarClouds {
+    readings: Vec<Reading>,
+    augment: PointAugmentConfig,
+    preprocess: PreprocessConfig,
+}
+
+impl LidarClouds {
+    /// A source over `readings` with the config's preprocessing and augmentation.
+    pub fn new(readings: &[Reading], cfg: &TrainLidarConfig) -> Self {
+        Self {
+            readings: readings.to_vec(),
+            augment: cfg.augment,
+            preprocess: cfg.preprocess,
+        }
+    }
+
+    /// The batch of `indices`; with a seed, cloud `k` is augmented from stream `k + 1` of it.
+    pub fn load_batch(&self, indices: &[usize], seed: Option<u64>) -> Result<MinkLocBatch> {
+        let clouds = indices
+            .par_iter()
+            .enumerate()
+            .map(|(k, &i)| {
+                let reading = self.readings.get(i).ok_or_else(|| {
+                    ExperimentError::Invalid(format!(
+                        "batch element {i} out of range ({} readings)",
+                        self.readings.len()
+                    ))
+                })?;
+                let mut pts = read_cloud(&reading.path, &self.preprocess)?;
+                if let Some(s) = seed {
+                    let mut rng = ChaCha8Rng::seed_from_u64(s);
+                    rng.set_stream(k as u64 + 1);
+                    augment(&mut pts, &self.augment, &mut rng);
+                }
+                quantize(&pts, &self.preprocess).map_err(|e| lidar_error(&reading.path, e))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        MinkLocBatch::new(&clouds).map_err(|e| ExperimentError::Invalid(format!("batch: {e}")))
+    }
+}
+
+impl BatchSource for LidarClouds {
+    type Batch = MinkLocBatch;
+    fn load(
+        &self,
+        indices: &[usize],
+        seed: Option<u64>,
+    ) -> std::result::Result<MinkLocBatch, BoxError> {
+        self.load_batch(indices, seed)
+            .map_err(|e| Box::new(e) as BoxError)
+    }
+}
+
+/// MinkLoc behind the trainer's encoder trait.
+pub struct LidarEncoder {
+    varmap: VarMap,
+    model: MinkLoc,
+}
+
+fn net_err(e: LidarNetError) -> radarloc_metric::MetricError {
+    radarloc_metric::MetricError::Candle(candle_core::Error::wrap(e))
+}
+
+impl LidarEncoder {
+    /// A fresh network with weights drawn from a seeded RNG.
+    pub fn new(cfg: &MinkLocConfig, seed: u64) -> Result<Self> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let model = MinkLoc::new(cfg, vb)
+            .map_err(|e| ExperimentError::Invalid(format!("building MinkLoc: {e}")))?;
+        let enc = Self { varmap, model };
+        seeded_init(&enc.variables(), seed)
+            .map_err(|e| ExperimentError::Invalid(format!("initialising MinkLoc: {e}")))?;
+        Ok(enc)
+    }
+
+    /// Loads the weights of a checkpoint (`checkpoint.safetensors` of a run).
+    pub fn load(&self, ck: &Checkpoint) -> Result<()> {
+        Ok(radarloc_metric::restore_variables(
+            &self.variables(),
+            &ck.model,
+        )?)
+    }
+
+    /// The network.
+    pub fn model(&self) -> &MinkLoc {
+        &self.model
+    }
+
+    /// Descriptors of `clouds` in eval mode, row-major `(len, dim)`.
+    pub fn describe(&self, clouds: &[VoxelCloud]) -> Result<Vec<f32>> {
+        let batch = MinkLocBatch::new(clouds)
+            .map_err(|e| ExperimentError::Invalid(format!("batch: {e}")))?;
+        let d = self.embed(&batch, false)?;
+        Ok(d.flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(radarloc_metric::MetricError::from)?)
+    }
+}
+
+impl Encoder for LidarEncoder {
+    type Batch = MinkLocBatch;
+    fn embed(&self, batch: &MinkLocBatch, train: bool) -> radarloc_metric::Result<Tensor> {
+        self.model.forward_t(batch, train).map_err(net_err)
+    }
+    fn variables(&self) -> Vec<(String, Var)> {
+        let data = match self.varmap.data().lock() {
+            Ok(d) => d,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+    fn is_trainable(&self, name: &str) -> bool {
+        !is_buffer(name)
+    }
+}
+
+/// Reads a run's `checkpoint.safetensors`.
+pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
+    let bytes = std::fs::read(path).map_err(|e| ExperimentError::io(path, e))?;
+    Checkpoint::from_bytes(&bytes)
+        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))
+}
+
+/// Writes the checkpoint (atomically), the weights and one metrics line per epoch.
+struct RunSink {
+    dir: PathBuf,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| ExperimentError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))
+}
+
+impl RunSink {
+    fn save(&self, record: &EpochRecord, ck: &Checkpoint) -> Result<()> {
+        write_atomic(&self.dir.join(CHECKPOINT_FILE), &ck.to_bytes()?)?;
+        write_atomic(&self.dir.join(WEIGHTS_FILE), &ck.weights_safetensors()?)?;
+        let path = self.dir.join(METRICS_FILE);
+        let line = serde_json::to_string(record).map_err(|e| ExperimentError::Json {
+            path: path.clone(),
+            source: e,
+        })?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| ExperimentError::io(&path, e))?;
+        writeln!(f, "{line}").map_err(|e| ExperimentError::io(&path, e))
+    }
+}
+
+impl CheckpointSink for RunSink {
+    fn epoch_end(
+        &mut self,
+        record: &EpochRecord,
+        ck: &Checkpoint,
+    ) -> std::result::Result<(), BoxError> {
+        self.save(record, ck).map_err(|e| Box::new(e) as BoxError)
+    }
+}
+
+/// Drops metrics lines of epochs not in the checkpoint (a crash between the two writes).
+fn truncate_metrics(path: &Path, epochs_done: usize) -> Result<()> {
+    if !path.is_file() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
+    let mut kept = String::new();
+    for (n, line) in text.lines().enumerate() {
+        let rec: EpochRecord = serde_json::from_str(line)
+            .map_err(|e| ExperimentError::Invalid(format!("{}:{}: {e}", path.display(), n + 1)))?;
+        if rec.epoch < epochs_done {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    write_atomic(path, kept.as_bytes())
+}
+
+#[derive(Default)]
+struct SpeedAcc {
+    scans: usize,
+    voxels: usize,
+    preprocess_s: f64,
+    network_s: f64,
+}
+
+impl SpeedAcc {
+    fn finish(&self) -> LidarTimings {
+        let n = self.scans.max(1) as f64;
+        LidarTimings {
+            train_scans_per_s: 0.0,
+            eval_preprocess_ms_per_scan: 1e3 * self.preprocess_s / n,
+            eval_network_ms_per_scan: 1e3 * self.network_s / n,
+            eval_mean_voxels: self.voxels as f64 / n,
+        }
+    }
+}
+
+/// Descriptors of readings (eval mode), each rotated about z by its angle (radians).
+fn descriptors(
+    enc: &LidarEncoder,
+    readings: &[Reading],
+    angles: Option<&[f32]>,
+    cfg: &TrainLidarConfig,
+    speed: &mut SpeedAcc,
+) -> Result<Vec<f32>> {
+    let mut out = Vec::with_capacity(readings.len() * enc.model.descriptor_dim());
+    let idx: Vec<usize> = (0..readings.len()).collect();
+    for chunk in idx.chunks(cfg.eval.batch_size) {
+        let t = Instant::now();
+        let clouds = chunk
+            .par_iter()
+            .map(|&i| {
+                let a = angles.and_then(|a| a.get(i).copied()).unwrap_or(0.0);
+                load_voxels(&readings[i].path, &cfg.preprocess, a)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        speed.preprocess_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        out.extend(enc.describe(&clouds)?);
+        speed.network_s += t.elapsed().as_secs_f64();
+        speed.scans += clouds.len();
+        speed.voxels += clouds.iter().map(VoxelCloud::len).sum::<usize>();
+    }
+    Ok(out)
+}
+
+fn positions(readings: &[Reading]) -> Vec<[f64; 2]> {
+    readings.iter().map(Reading::xy).collect()
+}
+
+/// `m` indices spread evenly over `0..n` (all of them when `m >= n`).
+pub fn even_subsample(n: usize, m: usize) -> Vec<usize> {
+    if m >= n {
+        return (0..n).collect();
+    }
+    (0..m).map(|i| i * n / m).collect()
+}
+
+fn rows(data: &[f32], dim: usize, keep: &[usize]) -> Vec<f32> {
+    keep.iter()
+        .flat_map(|&i| data[i * dim..(i + 1) * dim].iter().copied())
+        .collect()
+}
+
+fn evaluate_set(
+    enc: &LidarEncoder,
+    set: &EvaluationSet,
+    subsample: Option<&SubsampleSpec>,
+    cfg: &TrainLidarConfig,
+    speed: &mut SpeedAcc,
+) -> Result<Vec<EvaluationReport>> {
+    let t = Instant::now();
+    let rc = &cfg.eval.recall;
+    let kind = DatasetKind::Mulran.name();
+    let dim = enc.model.descriptor_dim();
+    let map_d = descriptors(enc, &set.map, None, cfg, speed)?;
+    let q_d = descriptors(enc, &set.query, None, cfg, speed)?;
+    let eval = RecallEvaluator::new(&positions(&set.map), &positions(&set.query), rc.clone())?;
+    let mut report =
+        EvaluationReport::new(kind, &set.name, set.map.len(), set.query.len(), rc.clone());
+    let map = DescriptorIndex::new(Descriptors::new("map descriptors", map_d.clone(), dim)?)?;
+    report.push(
+        METHOD,
+        QueryRotation::None,
+        eval.evaluate_descriptors(
+            &map,
+            &Descriptors::new("query descriptors", q_d.clone(), dim)?,
+        )?,
+    )?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.eval.rotation_seed);
+    let angles: Vec<f32> = (0..set.query.len())
+        .map(|_| rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
+        .collect();
+    let rotated = descriptors(enc, &set.query, Some(&angles), cfg, speed)?;
+    report.push(
+        METHOD,
+        QueryRotation::Random,
+        eval.evaluate_descriptors(&map, &Descriptors::new("query descriptors", rotated, dim)?)?,
+    )?;
+    let mut out = vec![report];
+    if let Some(spec) = subsample {
+        let mk = even_subsample(set.map.len(), spec.map);
+        let qk = even_subsample(set.query.len(), spec.query);
+        let map_r: Vec<Reading> = mk.iter().map(|&i| set.map[i].clone()).collect();
+        let q_r: Vec<Reading> = qk.iter().map(|&i| set.query[i].clone()).collect();
+        let sub_eval = RecallEvaluator::new(&positions(&map_r), &positions(&q_r), rc.clone())?;
+        let sub_map = DescriptorIndex::new(Descriptors::new(
+            "subsampled map descriptors",
+            rows(&map_d, dim, &mk),
+            dim,
+        )?)?;
+        let sub_q = Descriptors::new("subsampled query descriptors", rows(&q_d, dim, &qk), dim)?;
+        let mut sub = EvaluationReport::new(
+            kind,
+            &format!("{} (subsampled)", set.name),
+            map_r.len(),
+            q_r.len(),
+            rc.clone(),
+        );
+        sub.push(
+            METHOD_SUBSAMPLED,
+            QueryRotation::None,
+            sub_eval.evaluate_descriptors(&sub_map, &sub_q)?,
+        )?;
+        log::info!(
+            "{}: LiDAR subsampled {} → {} map, {} → {} queries",
+            set.name,
+            set.map.len(),
+            map_r.len(),
+            set.query.len(),
+            q_r.len()
+        );
+        out.push(sub);
+    }
+    log::info!(
+        "evaluated LiDAR {} ({} map, {} queries) in {:.1} s",
+        set.name,
+        set.map.len(),
+        set.query.len(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(out)
+}
+
+fn recall_table(sets: &[EvaluationReport]) -> Vec<LidarRecall1> {
+    sets.iter()
+        .flat_map(|s| {
+            s.methods.iter().map(|m| LidarRecall1 {
+                set: s.set.clone(),
+                method: m.method.clone(),
+                rotation: m.rotation,
+                at_5m: m.result.recall_at(5.0, 1),
+                at_10m: m.result.recall_at(10.0, 1),
+            })
+        })
+        .collect()
+}
+
+fn fmt_recall(v: Option<f64>) -> String {
+    v.map_or("–".to_string(), |v| format!("{v:.3}"))
+}
+
+fn write_reports(dir: &Path, report: &TrainLidarReport, cfg: &TrainLidarConfig) -> Result<()> {
+    crate::prepare::write_json_atomic(&dir.join("report.json"), report)?;
+    let mut md = String::from("# train-lidar\n\n");
+    md.push_str(&format!(
+        "Data: `{}`; {} training readings; {} epochs; training {:.0} s ({:.2} scans/s), \
+         evaluation {:.0} s ({:.1} ms/scan preprocessing + {:.1} ms/scan network, {:.0} voxels/scan).\n\n",
+        report.data_root.display(),
+        report.train_readings,
+        report.epochs,
+        report.seconds_train,
+        report.timings.train_scans_per_s,
+        report.seconds_eval,
+        report.timings.eval_preprocess_ms_per_scan,
+        report.timings.eval_network_ms_per_scan,
+        report.timings.eval_mean_voxels,
+    ));
+    md.push_str("## Recall@1\n\n| set | method | R@1 5 m | R@1 10 m |\n|---|---|---:|---:|\n");
+    for r in &report.recall_at_1 {
+        let label = match r.rotation.label() {
+            "" => r.method.clone(),
+            l => format!("{} ({l})", r.method),
+        };
+        md.push_str(&format!(
+            "| {} | {} | {} | {} |\n",
+            r.set,
+            label,
+            fmt_recall(r.at_5m),
+            fmt_recall(r.at_10m)
+        ));
+    }
+    md.push_str("\n## Recall@N per evaluation set\n");
+    for s in &report.sets {
+        md.push('\n');
+        md.push_str(&s.recall_markdown());
+        md.push('\n');
+        for radius in &cfg.eval.recall.radii_m {
+            let png = recall_plot_png(s, *radius, &cfg.eval.plot)?;
+            let name = format!("recall_{}_{}m.png", file_stem(&s.set), radius);
+            write_atomic(&dir.join(&name), &png)?;
+            md.push_str(&format!("\n![Recall@N {} {radius} m]({name})\n", s.set));
+        }
+    }
+    write_atomic(&dir.join("report.md"), md.as_bytes())
+}
+
+/// A set name as a file-name part (`Sejong (subsampled)` → `sejong_subsampled`).
+pub fn file_stem(set: &str) -> String {
+    let mut s: String = set
+        .to_lowercase()
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    while s.contains("__") {
+        s = s.replace("__", "_");
+    }
+    s.trim_matches('_').to_string()
+}
+
+/// `YYYYMMDD-HHMMSS` in UTC.
+pub fn utc_stamp() -> String {
+    let secs = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        (rem % 3600) / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn even_subsample_spreads_indices() {
+        assert_eq!(even_subsample(10, 4), vec![0, 2, 5, 7]);
+        assert_eq!(even_subsample(3, 5), vec![0, 1, 2]);
+    }
+
+    #[test]
+    fn file_stems() {
+        assert_eq!(file_stem("Sejong (subsampled)"), "sejong_subsampled");
+        assert_eq!(file_stem("KAIST"), "kaist");
+    }
+
+    #[test]
+    fn partial_train_section_keeps_the_lidar_defaults() {
+        let c = overlay_toml(
+            &TrainLidarConfig::default(),
+            "[train]\nepochs = 3\n[train.sampler]\nbatch_size = 8\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!(c.train.epochs, 3);
+        assert_eq!(c.train.sampler.batch_size, 8);
+        assert_eq!(c.train.sampler.batch_size_limit, 64);
+        assert_eq!(c.train.optimizer.weight_decay, 1e-4);
+        assert_eq!(c.train.schedule.milestones, vec![50]);
+        let err = overlay_toml(
+            &TrainLidarConfig::default(),
+            "[train]\nbogus = 1\n",
+            Path::new("x.toml"),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("x.toml"), "{err}");
+    }
+}
