@@ -1,1 +1,284 @@
-fn main() {}
+//! Speed against spconv 2.3.8 CPU on the same voxelised scans (`../shared/peers/data/`):
+//! a submanifold 3×3×3 conv 32→32, a 2×2×2 stride-2 conv 32→64 (map build, forward with the
+//! map prebuilt, forward + backward), and the whole MinkLoc-style trunk, inference forward and
+//! training forward + backward with kernel maps rebuilt per call, at batch 1 and 8.
+//!
+//! Criterion measures every case; a summary then times them again in interleaved rounds and
+//! prints medians, GFLOP/s from our kernel-map pair counts, and the ratio to spconv's figures
+//! read from `../shared/peers/spconv-cpu.md` (ratio < 1 = faster than spconv).
+//! `SPARSE_BENCH_SUMMARY_ONLY=1` skips criterion; `SPARSE_BENCH_ROUNDS` sets the rounds.
+
+mod trunk;
+
+use anyhow::{Context, Result};
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use criterion::Criterion;
+use ndarray::Array2;
+use radarloc_sparse::{sparse_conv, CoordinateSet, KernelMap, SparseTensor};
+use std::collections::HashMap;
+use std::hint::black_box;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn peers_dir() -> PathBuf {
+    Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/peers"
+    ))
+    .to_path_buf()
+}
+
+fn load(b: usize) -> Result<Vec<[i32; 4]>> {
+    let a: Array2<i32> = ndarray_npy::read_npy(peers_dir().join("data/coords_b8.npy"))?;
+    Ok(a.rows()
+        .into_iter()
+        .filter(|r| (r[0] as usize) < b)
+        .map(|r| [r[0], r[1], r[2], r[3]])
+        .collect())
+}
+
+/// spconv figures (ms) by key: `"{batch} subm map|fwd|fb"`, `"{batch} s2 ..."`,
+/// `"{batch} trunk inf|train"`.
+fn spconv_figures() -> Result<HashMap<String, f64>> {
+    let md = std::fs::read_to_string(peers_dir().join("spconv-cpu.md"))?;
+    let mut out = HashMap::new();
+    let ms = |s: &str| -> Option<f64> { s.trim().split_whitespace().next()?.parse().ok() };
+    for line in md.lines() {
+        let cells: Vec<&str> = line
+            .trim()
+            .trim_matches('|')
+            .split('|')
+            .map(str::trim)
+            .collect();
+        let Some(b) = cells.first().and_then(|c| c.parse::<usize>().ok()) else {
+            continue;
+        };
+        if cells.len() == 8 {
+            let op = if cells[1].starts_with("submanifold") {
+                "subm"
+            } else {
+                "s2"
+            };
+            for (i, what) in [(3, "map"), (4, "fwd"), (6, "fb")] {
+                if let Some(v) = ms(cells[i]) {
+                    out.insert(format!("{b} {op} {what}"), v);
+                }
+            }
+        } else if cells.len() == 4 {
+            if let (Some(i), Some(t)) = (ms(cells[2]), ms(cells[3])) {
+                out.insert(format!("{b} trunk inf"), i);
+                out.insert(format!("{b} trunk train"), t);
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn randn(n: usize, seed: u64) -> Vec<f32> {
+    use rand::{Rng, SeedableRng};
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n).map(|_| r.random_range(-1.0f32..1.0)).collect()
+}
+
+/// One timed case: a closure and the FLOPs it performs.
+struct Case {
+    key: String,
+    label: String,
+    flops: f64,
+    run: Box<dyn Fn() -> Result<()>>,
+}
+
+struct ConvCase {
+    coords: Vec<[i32; 4]>,
+    b: usize,
+    map: Arc<KernelMap>,
+    x: Var,
+    w: Var,
+    g: Tensor,
+    k: usize,
+    s: usize,
+}
+
+fn conv_case(
+    coords: &[[i32; 4]],
+    b: usize,
+    k: usize,
+    s: usize,
+    cin: usize,
+    cout: usize,
+) -> Result<ConvCase> {
+    let set = CoordinateSet::new(coords.to_vec(), b)?;
+    let out = set.downsample(s)?;
+    let map = set.kernel_map(&out, k, s)?;
+    let dev = Device::Cpu;
+    let x = Var::from_vec(randn(coords.len() * cin, 1), (coords.len(), cin), &dev)?;
+    let w = Var::from_vec(
+        randn(k * k * k * cin * cout, 2),
+        (k * k * k, cin, cout),
+        &dev,
+    )?;
+    let g = Tensor::from_vec(randn(out.len() * cout, 3), (out.len(), cout), &dev)?;
+    Ok(ConvCase {
+        coords: coords.to_vec(),
+        b,
+        map,
+        x,
+        w,
+        g,
+        k,
+        s,
+    })
+}
+
+fn cases() -> Result<Vec<Case>> {
+    let mut v = Vec::new();
+    for b in [1usize, 8] {
+        let coords = load(b)?;
+        for (op, k, s, cin, cout) in [("subm", 3, 1, 32, 32), ("s2", 2, 2, 32, 64)] {
+            let c = Arc::new(conv_case(&coords, b, k, s, cin, cout)?);
+            let f = 2.0 * (c.map.pairs() * cin * cout) as f64;
+            let name = if op == "subm" {
+                "subm 3x3x3 32->32"
+            } else {
+                "2x2x2 s2 32->64"
+            };
+            let cc = c.clone();
+            v.push(Case {
+                key: format!("{b} {op} map"),
+                label: format!("b{b} {name} map build"),
+                flops: 0.0,
+                run: Box::new(move || {
+                    let set = CoordinateSet::new(cc.coords.clone(), cc.b)?;
+                    let out = set.downsample(cc.s)?;
+                    black_box(set.kernel_map(&out, cc.k, cc.s)?);
+                    Ok(())
+                }),
+            });
+            let cc = c.clone();
+            v.push(Case {
+                key: format!("{b} {op} fwd"),
+                label: format!("b{b} {name} fwd (map prebuilt)"),
+                flops: f,
+                run: Box::new(move || {
+                    black_box(sparse_conv(cc.x.as_tensor(), cc.w.as_tensor(), &cc.map)?);
+                    Ok(())
+                }),
+            });
+            let cc = c.clone();
+            v.push(Case {
+                key: format!("{b} {op} fb"),
+                label: format!("b{b} {name} fwd+bwd (map prebuilt)"),
+                flops: 3.0 * f,
+                run: Box::new(move || {
+                    let y = sparse_conv(cc.x.as_tensor(), cc.w.as_tensor(), &cc.map)?;
+                    let grads = (y * &cc.g)?.sum_all()?.backward()?;
+                    black_box(grads);
+                    Ok(())
+                }),
+            });
+        }
+        // the trunk, maps rebuilt on every call (a fresh coordinate set per call)
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let net = Arc::new(trunk::Trunk::new(&vb)?);
+        let n = coords.len();
+        let ones = Tensor::ones((n, 1), DType::F32, &Device::Cpu)?;
+        let mut stats = Vec::new();
+        net.forward(
+            &SparseTensor::new(CoordinateSet::new(coords.clone(), b)?, ones.clone())?,
+            false,
+            Some(&mut stats),
+        )?;
+        let f: f64 = stats.iter().map(|s| s.flops() as f64).sum();
+        let gd = Tensor::from_vec(randn(b * 256, 4), (b, 256), &Device::Cpu)?;
+        let coords = Arc::new(coords);
+        let (nc, cc, oc) = (net.clone(), coords.clone(), ones.clone());
+        v.push(Case {
+            key: format!("{b} trunk inf"),
+            label: format!("b{b} trunk inference fwd (maps rebuilt)"),
+            flops: f,
+            run: Box::new(move || {
+                let x = SparseTensor::new(CoordinateSet::new(cc.to_vec(), b)?, oc.clone())?;
+                black_box(nc.forward(&x, false, None)?);
+                Ok(())
+            }),
+        });
+        let (nc, cc, oc) = (net.clone(), coords.clone(), ones.clone());
+        v.push(Case {
+            key: format!("{b} trunk train"),
+            label: format!("b{b} trunk training fwd+bwd (maps rebuilt)"),
+            flops: 3.0 * f,
+            run: Box::new(move || {
+                let x = SparseTensor::new(CoordinateSet::new(cc.to_vec(), b)?, oc.clone())?;
+                let d = nc.forward(&x, true, None)?;
+                black_box((d * &gd)?.sum_all()?.backward()?);
+                Ok(())
+            }),
+        });
+        // keep the VarMap alive with the net
+        std::mem::forget(vm);
+    }
+    Ok(v)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() -> Result<()> {
+    if !peers_dir().join("data/coords_b8.npy").is_file() {
+        eprintln!("skipping: {} not found", peers_dir().display());
+        return Ok(());
+    }
+    let cases = cases().context("building the benchmark cases")?;
+    if std::env::var_os("SPARSE_BENCH_SUMMARY_ONLY").is_none() {
+        let mut c = Criterion::default()
+            .sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(2))
+            .configure_from_args();
+        let mut g = c.benchmark_group("sparse");
+        for case in &cases {
+            g.bench_function(&case.label, |bch| bch.iter(|| (case.run)().unwrap()));
+        }
+        g.finish();
+    }
+    let rounds: usize = std::env::var("SPARSE_BENCH_ROUNDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(11);
+    let mut times: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
+    for case in &cases {
+        (case.run)()?; // warm-up
+    }
+    for _ in 0..rounds {
+        for (i, case) in cases.iter().enumerate() {
+            let t = Instant::now();
+            (case.run)()?;
+            times[i].push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let spconv = spconv_figures()?;
+    println!(
+        "\nsummary: medians of {rounds} interleaved rounds, {} rayon threads; ratio = ours / spconv 2.3.8 CPU (2 threads, ../shared/peers/spconv-cpu.md)",
+        rayon::current_num_threads()
+    );
+    println!("| case | ours | GFLOP/s | spconv | ratio |\n|---|---:|---:|---:|---:|");
+    for (case, t) in cases.iter().zip(times) {
+        let m = median(t);
+        let gf = if case.flops > 0.0 {
+            format!("{:.1}", case.flops / m / 1e6)
+        } else {
+            "–".into()
+        };
+        let (sp, ratio) = match spconv.get(&case.key) {
+            Some(s) => (format!("{s} ms"), format!("{:.2}", m / s)),
+            None => ("–".into(), "–".into()),
+        };
+        println!("| {} | {m:.2} ms | {gf} | {sp} | {ratio} |", case.label);
+    }
+    Ok(())
+}
