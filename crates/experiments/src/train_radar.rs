@@ -43,7 +43,10 @@ use radarloc_polar::{
     train_transform, NormalizeConfig, PolarImage, RadarAugmentConfig, NETWORK_SIZE,
     SCAN_CONTEXT_SIZE,
 };
-use radarloc_radar_net::{is_buffer, RadarLoc, RadarLocConfig};
+use radarloc_radar_net::weights::load_state_dict;
+use radarloc_radar_net::{
+    is_buffer, NetVlad, RadarLoc, RadarLocConfig, Vgg16NetVlad, Vgg16NetVladConfig,
+};
 use radarloc_retrieval::{
     random_column_shifts, recall_plot_png, table2_markdown, DescriptorIndex, Descriptors,
     EvaluationReport, PlotConfig, PolarGrid, QueryRotation, RecallConfig, RecallEvaluator,
@@ -56,7 +59,7 @@ use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
 use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 
 /// Network input size (downsampled further from the prepared 384 × 128 images when
-/// smaller; both must be multiples of the network's size multiple, 32).
+/// smaller; RadarLoc needs multiples of its size multiple, 32).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct InputConfig {
@@ -64,6 +67,12 @@ pub struct InputConfig {
     pub width: usize,
     /// Range rows.
     pub height: usize,
+    /// Apply the azimuth roll (training augmentation and evaluation rotation) to the
+    /// prepared 384-column image before it is downsampled to the input, so that a roll is
+    /// any multiple of 360° / 384 (sub-column at a smaller input, area-interpolated) and
+    /// the evaluation rotations are the same angles for every input size. `false`: roll
+    /// the downsampled input by whole input columns.
+    pub roll_before_resize: bool,
 }
 
 impl Default for InputConfig {
@@ -71,7 +80,52 @@ impl Default for InputConfig {
         Self {
             width: NETWORK_SIZE.width,
             height: NETWORK_SIZE.height,
+            roll_before_resize: true,
         }
+    }
+}
+
+/// Which learned radar model `train-radar` trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RadarModelKind {
+    /// RadarLoc (`[model]`).
+    #[default]
+    Radarloc,
+    /// The VGG-16/NetVLAD baseline (`[vgg]`).
+    Vgg16Netvlad,
+}
+
+impl RadarModelKind {
+    /// Every kind, in the order of the report tables.
+    pub const ALL: [RadarModelKind; 2] = [RadarModelKind::Vgg16Netvlad, RadarModelKind::Radarloc];
+
+    /// The name of its rows in the reports.
+    pub fn method_name(self) -> &'static str {
+        match self {
+            RadarModelKind::Radarloc => "RadarLoc",
+            RadarModelKind::Vgg16Netvlad => "VGG-16/NetVLAD",
+        }
+    }
+
+    /// The command-line / config spelling (`radarloc`, `vgg16-netvlad`).
+    pub fn name(self) -> &'static str {
+        match self {
+            RadarModelKind::Radarloc => "radarloc",
+            RadarModelKind::Vgg16Netvlad => "vgg16-netvlad",
+        }
+    }
+
+    /// Parses [`RadarModelKind::name`].
+    pub fn parse(s: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| {
+                ExperimentError::Invalid(format!(
+                    "unknown model {s:?}: expected one of radarloc, vgg16-netvlad"
+                ))
+            })
     }
 }
 
@@ -130,8 +184,12 @@ impl Default for RadarEvalConfig {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainRadarConfig {
-    /// Network.
+    /// Which network to train (`radarloc` or `vgg16-netvlad`).
+    pub network: RadarModelKind,
+    /// RadarLoc network.
     pub model: RadarLocConfig,
+    /// VGG-16/NetVLAD network.
+    pub vgg: Vgg16NetVladConfig,
     /// Trainer: epochs, loss, optimiser, schedule, sampler.
     pub train: TrainerConfig,
     /// Training augmentation.
@@ -159,11 +217,27 @@ impl TrainRadarConfig {
         self.augment.validate()?;
         self.normalize.validate()?;
         self.eval.recall.validate()?;
-        self.model
-            .validate()
-            .map_err(|e| bad(format!("[model] {e}")))?;
-        let m = self.model.size_multiple();
         let i = self.input;
+        let m = match self.network {
+            RadarModelKind::Radarloc => {
+                self.model
+                    .validate()
+                    .map_err(|e| bad(format!("[model] {e}")))?;
+                self.model.size_multiple()
+            }
+            RadarModelKind::Vgg16Netvlad => {
+                self.vgg.validate().map_err(|e| bad(format!("[vgg] {e}")))?;
+                if i.width < self.vgg.min_size() || i.height < self.vgg.min_size() {
+                    return Err(bad(format!(
+                        "[input] {} × {} is smaller than VGG-16's total stride {}",
+                        i.width,
+                        i.height,
+                        self.vgg.min_size()
+                    )));
+                }
+                1
+            }
+        };
         if i.width == 0 || i.height == 0 || i.width % m != 0 || i.height % m != 0 {
             return Err(bad(format!(
                 "[input] {} × {} must be positive multiples of {m}",
@@ -197,6 +271,10 @@ pub struct TrainRadarRequest {
     pub run_dir: Option<PathBuf>,
     /// Resume the run in this folder.
     pub resume: Option<PathBuf>,
+    /// Earlier runs whose trained models (their `config.toml` + `weights.safetensors`) are
+    /// evaluated on the same sets and rotations, as extra rows of every table (e.g. a
+    /// VGG-16/NetVLAD run beside RadarLoc).
+    pub with_runs: Vec<PathBuf>,
 }
 
 /// Recall@1 of one method on one set.
@@ -308,7 +386,13 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
     let val_source = RadarImages::new(&val_readings, cfg);
 
     // Model.
-    let encoder = RadarEncoder::new(&cfg.model, cfg.train.seed)?;
+    let encoder = RadarEncoder::new(cfg, cfg.train.seed)?;
+    // Models of earlier runs evaluated beside this one (checked before training).
+    let mut others = Vec::new();
+    for dir in &req.with_runs {
+        let (enc, other_cfg) = RadarEncoder::load_run(dir)?;
+        others.push((dir.clone(), enc, other_cfg));
+    }
     let mut sink = RunSink {
         dir: run_dir.clone(),
     };
@@ -343,9 +427,35 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
     // Evaluation.
     let t1 = Instant::now();
     let mut sets = Vec::new();
+    let mut learned = vec![Learned {
+        method: cfg.network.method_name().to_string(),
+        kind: cfg.network,
+        encoder: &encoder,
+        input: cfg.input,
+        normalize: cfg.normalize,
+    }];
+    for (dir, enc, other) in &others {
+        let mut method = other.network.method_name().to_string();
+        if learned.iter().any(|l| l.method == method) {
+            let tag = dir.file_name().map_or_else(
+                || dir.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            method = format!("{method} [{tag}]");
+        }
+        learned.push(Learned {
+            method,
+            kind: other.network,
+            encoder: enc,
+            input: other.input,
+            normalize: other.normalize,
+        });
+    }
+    // Table order: VGG-16/NetVLAD rows before RadarLoc rows (the paper's Table 2).
+    learned.sort_by_key(|l| RadarModelKind::ALL.iter().position(|k| *k == l.kind));
     for kind in kinds {
         for set in load_sets(&data_root, kind, cfg)? {
-            sets.push(evaluate_set(&encoder, kind, &set, cfg)?);
+            sets.push(evaluate_set(&learned, kind, &set, cfg)?);
         }
     }
     let seconds_eval = t1.elapsed().as_secs_f64();
@@ -461,15 +571,30 @@ fn load_sets(root: &Path, kind: DatasetKind, cfg: &TrainRadarConfig) -> Result<V
     }
 }
 
-/// Reads one network input image (downsampled further if the input is smaller).
-fn read_input(reading: &Reading, input: InputConfig) -> Result<PolarImage<u8>> {
+/// Reads one network input image (downsampled further if the input is smaller), rolled
+/// along azimuth by `roll` columns of the prepared 384-column image: before the
+/// downsampling with `roll_before_resize`, else rounded to whole input columns after it.
+fn read_input(reading: &Reading, input: InputConfig, roll: isize) -> Result<PolarImage<u8>> {
     let path = reading.derived_path(&NETWORK_SIZE.folder_name());
-    let img = read_downsampled(&path, NETWORK_SIZE.width, NETWORK_SIZE.height)?;
-    if input.width == NETWORK_SIZE.width && input.height == NETWORK_SIZE.height {
-        Ok(img)
-    } else {
-        Ok(resize_area(&img, input.width, input.height)?)
+    let mut img = read_downsampled(&path, NETWORK_SIZE.width, NETWORK_SIZE.height)?;
+    let same = input.width == NETWORK_SIZE.width && input.height == NETWORK_SIZE.height;
+    if input.roll_before_resize || same {
+        roll_azimuth_in_place(&mut img, roll);
     }
+    if same {
+        return Ok(img);
+    }
+    let mut out = resize_area(&img, input.width, input.height)?;
+    if !input.roll_before_resize {
+        let cols = (roll as f64 * input.width as f64 / NETWORK_SIZE.width as f64).round();
+        roll_azimuth_in_place(&mut out, cols as isize);
+    }
+    Ok(out)
+}
+
+/// The largest training roll in prepared-image columns (`max_roll_deg` of 384 columns).
+fn max_roll_columns(augment: &RadarAugmentConfig) -> i64 {
+    (NETWORK_SIZE.width as f64 * f64::from(augment.max_roll_deg) / 360.0).floor() as i64
 }
 
 fn to_batch(images: &[PolarImage<f32>], input: InputConfig) -> Result<Tensor> {
@@ -514,14 +639,25 @@ impl RadarImages {
                         self.readings.len()
                     ))
                 })?;
-                let img = read_input(reading, self.input)?;
                 match seed {
                     Some(s) => {
                         let mut rng = ChaCha8Rng::seed_from_u64(s);
                         rng.set_stream(k as u64 + 1);
-                        Ok(train_transform(&img, &self.augment, &self.normalize, &mut rng)?.0)
+                        // The roll at the prepared resolution (uniform over ±max), then
+                        // erase + speckle on the input.
+                        let m = max_roll_columns(&self.augment);
+                        let roll = if m > 0 { rng.random_range(-m..=m) } else { 0 };
+                        let img = read_input(reading, self.input, roll as isize)?;
+                        let rest = RadarAugmentConfig {
+                            max_roll_deg: 0.0,
+                            ..self.augment
+                        };
+                        Ok(train_transform(&img, &rest, &self.normalize, &mut rng)?.0)
                     }
-                    None => Ok(normalize(&img, &self.normalize)?),
+                    None => Ok(normalize(
+                        &read_input(reading, self.input, 0)?,
+                        &self.normalize,
+                    )?),
                 }
             })
             .collect::<Result<Vec<_>>>()?;
@@ -541,47 +677,180 @@ impl BatchSource for RadarImages {
     }
 }
 
-/// RadarLoc behind the trainer's encoder trait.
+/// The network behind a [`RadarEncoder`].
+enum RadarNet {
+    RadarLoc(Box<RadarLoc>),
+    Vgg(Box<Vgg16NetVlad>),
+}
+
+/// A learned radar model behind the trainer's encoder trait.
 struct RadarEncoder {
     varmap: VarMap,
-    model: RadarLoc,
+    net: RadarNet,
+}
+
+fn candle_err(e: impl std::fmt::Display) -> ExperimentError {
+    ExperimentError::Invalid(e.to_string())
 }
 
 impl RadarEncoder {
-    /// A fresh network with weights drawn from a seeded RNG (candle's CPU RNG cannot be
-    /// seeded): conv weights ~ N(0, 2 / fan_out) as the network's own initialiser, ECA
-    /// weights ~ U(±1/√k); constants (BN, GeM p) as built.
-    fn new(cfg: &RadarLocConfig, seed: u64) -> Result<Self> {
+    /// A fresh network of `cfg.network` with weights drawn from a seeded RNG (candle's CPU
+    /// RNG cannot be seeded): conv weights ~ N(0, 2 / fan_out) as the networks' own
+    /// initialiser, ECA weights ~ U(±1/√k), the VGG projection ~ U(±1/√fan_in) (PyTorch's
+    /// `Linear`), NetVLAD centroids random non-negative unit vectors (the statistics of
+    /// ReLU'd, L2-normalised local descriptors) with the assignment derived from them;
+    /// constants (BN, GeM p) as built.
+    fn new(cfg: &TrainRadarConfig, seed: u64) -> Result<Self> {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        let model = RadarLoc::new(cfg, vb)
-            .map_err(|e| ExperimentError::Invalid(format!("building RadarLoc: {e}")))?;
-        let enc = Self { varmap, model };
+        let net = match cfg.network {
+            RadarModelKind::Radarloc => {
+                RadarNet::RadarLoc(Box::new(RadarLoc::new(&cfg.model, vb).map_err(|e| {
+                    ExperimentError::Invalid(format!("building RadarLoc: {e}"))
+                })?))
+            }
+            RadarModelKind::Vgg16Netvlad => {
+                RadarNet::Vgg(Box::new(Vgg16NetVlad::new(&cfg.vgg, vb).map_err(|e| {
+                    ExperimentError::Invalid(format!("building VGG-16/NetVLAD: {e}"))
+                })?))
+            }
+        };
+        let enc = Self { varmap, net };
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(99);
+        let set = |var: &Var, v: Vec<f32>| -> Result<()> {
+            let t = Tensor::from_vec(v, var.dims(), &Device::Cpu)
+                .map_err(radarloc_metric::MetricError::from)?;
+            var.set(&t).map_err(radarloc_metric::MetricError::from)?;
+            Ok(())
+        };
+        let mut centroids = None;
         for (name, var) in enc.variables() {
             let dims = var.dims().to_vec();
             let n = var.elem_count();
             let values: Option<Vec<f32>> = match dims.as_slice() {
                 [co, _, kh, kw] if name.ends_with("weight") => {
                     let std = (2.0 / (co * kh * kw) as f64).sqrt();
-                    let normal = Normal::new(0.0, std)
-                        .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+                    let normal = Normal::new(0.0, std).map_err(candle_err)?;
                     Some((0..n).map(|_| normal.sample(&mut rng) as f32).collect())
                 }
                 [1, 1, k] if name.ends_with("weight") => {
                     let b = 1.0 / (*k as f64).sqrt();
                     Some((0..n).map(|_| rng.random_range(-b..b) as f32).collect())
                 }
+                [k, d] if name == "netvlad.centroids" => {
+                    let normal = Normal::new(0.0f64, 1.0).map_err(candle_err)?;
+                    let mut v = Vec::with_capacity(n);
+                    for _ in 0..*k {
+                        let row: Vec<f64> =
+                            (0..*d).map(|_| normal.sample(&mut rng).abs()).collect();
+                        let norm = row.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-12);
+                        v.extend(row.iter().map(|x| (x / norm) as f32));
+                    }
+                    centroids = Some(var.clone());
+                    Some(v)
+                }
+                [_, fan_in] | [fan_in] if name.starts_with("projection.") => {
+                    let fan_in = if dims.len() == 2 {
+                        *fan_in
+                    } else {
+                        enc.vgg_projection_fan_in().unwrap_or(*fan_in)
+                    };
+                    let b = 1.0 / (fan_in as f64).sqrt();
+                    Some((0..n).map(|_| rng.random_range(-b..b) as f32).collect())
+                }
                 _ => None,
             };
             if let Some(v) = values {
-                let t = Tensor::from_vec(v, dims, &Device::Cpu)
+                set(&var, v)?;
+            }
+        }
+        if let (Some(c), RadarNet::Vgg(vgg)) = (centroids, &enc.net) {
+            let (w, b) =
+                NetVlad::assignment_from_centroids(c.as_tensor(), vgg.config().assignment_alpha)
                     .map_err(radarloc_metric::MetricError::from)?;
-                var.set(&t).map_err(radarloc_metric::MetricError::from)?;
+            let vars = enc.variables();
+            for (name, value) in [("netvlad.conv.weight", w), ("netvlad.conv.bias", b)] {
+                let var = vars
+                    .iter()
+                    .find(|(n, _)| n == name)
+                    .map(|(_, v)| v)
+                    .ok_or_else(|| {
+                        ExperimentError::Invalid(format!("VGG-16/NetVLAD has no {name}"))
+                    })?;
+                var.set(&value)
+                    .map_err(radarloc_metric::MetricError::from)?;
             }
         }
         Ok(enc)
+    }
+
+    fn vgg_projection_fan_in(&self) -> Option<usize> {
+        match &self.net {
+            RadarNet::Vgg(v) => Some(v.netvlad().output_dim()),
+            RadarNet::RadarLoc(_) => None,
+        }
+    }
+
+    /// A trained model of an earlier run: its resolved `config.toml` and its
+    /// `weights.safetensors`.
+    fn load_run(dir: &Path) -> Result<(Self, TrainRadarConfig)> {
+        let cfg: TrainRadarConfig =
+            crate::config::load_toml_or_default(Some(&dir.join(CONFIG_FILE)))?;
+        let path = dir.join(WEIGHTS_FILE);
+        if !path.is_file() {
+            return Err(ExperimentError::Invalid(format!(
+                "{}: no trained weights (the run has not completed an epoch)",
+                path.display()
+            )));
+        }
+        let sd = load_state_dict(&path, DType::F32, &Device::Cpu)
+            .map_err(|e| ExperimentError::Invalid(e.to_string()))?;
+        let n_file = sd.len();
+        let varmap = VarMap::new();
+        {
+            let mut data = match varmap.data().lock() {
+                Ok(d) => d,
+                Err(poisoned) => poisoned.into_inner(),
+            };
+            for (name, t) in sd {
+                data.insert(name, Var::from_tensor(&t).map_err(candle_err)?);
+            }
+        }
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let wrap = |e: radarloc_radar_net::RadarNetError| {
+            ExperimentError::Invalid(format!("{}: {e}", path.display()))
+        };
+        let net = match cfg.network {
+            RadarModelKind::Radarloc => {
+                RadarNet::RadarLoc(Box::new(RadarLoc::new(&cfg.model, vb).map_err(wrap)?))
+            }
+            RadarModelKind::Vgg16Netvlad => {
+                RadarNet::Vgg(Box::new(Vgg16NetVlad::new(&cfg.vgg, vb).map_err(wrap)?))
+            }
+        };
+        // Every tensor of the file must be a variable of the network (and vice versa: a
+        // missing one would have been created fresh by the VarMap).
+        let enc = Self { varmap, net };
+        let check = RadarEncoder::new(&cfg, 0)?;
+        if check.variables().len() != n_file || enc.variables().len() != n_file {
+            return Err(ExperimentError::Invalid(format!(
+                "{}: {} tensors, the {} network of {} has {}",
+                path.display(),
+                n_file,
+                cfg.network.name(),
+                dir.join(CONFIG_FILE).display(),
+                check.variables().len()
+            )));
+        }
+        Ok((enc, cfg))
+    }
+
+    fn descriptor_dim(&self) -> usize {
+        match &self.net {
+            RadarNet::RadarLoc(m) => m.descriptor_dim(),
+            RadarNet::Vgg(m) => m.descriptor_dim(),
+        }
     }
 
     /// Descriptors of `images` in eval mode.
@@ -597,9 +866,11 @@ impl RadarEncoder {
 impl Encoder for RadarEncoder {
     type Batch = Tensor;
     fn embed(&self, batch: &Tensor, train: bool) -> radarloc_metric::Result<Tensor> {
-        self.model
-            .forward_t(batch, train)
-            .map_err(|e| radarloc_metric::MetricError::Candle(candle_core::Error::wrap(e)))
+        let wrap = |e| radarloc_metric::MetricError::Candle(candle_core::Error::wrap(e));
+        match &self.net {
+            RadarNet::RadarLoc(m) => m.forward_t(batch, train).map_err(wrap),
+            RadarNet::Vgg(m) => m.forward_t(batch, train).map_err(wrap),
+        }
     }
     fn variables(&self) -> Vec<(String, Var)> {
         let data = match self.varmap.data().lock() {
@@ -683,34 +954,40 @@ fn scan_context_grid(set: &'static str, i: usize, r: &Reading, shift: usize) -> 
     Ok(PolarGrid::from_u8(set, i, img.data(), RINGS, SECTORS)?)
 }
 
-/// Descriptors of readings (eval mode), each query rolled by its shift.
+/// A learned model evaluated by [`evaluate_set`]: this run's or an earlier run's.
+struct Learned<'a> {
+    method: String,
+    kind: RadarModelKind,
+    encoder: &'a RadarEncoder,
+    input: InputConfig,
+    normalize: NormalizeConfig,
+}
+
+/// Descriptors of readings (eval mode), each rolled by its shift (prepared-image columns).
 fn descriptors(
-    enc: &RadarEncoder,
+    model: &Learned,
     readings: &[Reading],
     shifts: Option<&[usize]>,
-    cfg: &TrainRadarConfig,
+    batch_size: usize,
 ) -> Result<Vec<f32>> {
-    let mut out = Vec::with_capacity(readings.len() * enc.model.descriptor_dim());
+    let mut out = Vec::with_capacity(readings.len() * model.encoder.descriptor_dim());
     let idx: Vec<usize> = (0..readings.len()).collect();
-    for chunk in idx.chunks(cfg.eval.batch_size) {
+    for chunk in idx.chunks(batch_size) {
         let images = chunk
             .par_iter()
             .map(|&i| {
-                let img = read_input(&readings[i], cfg.input)?;
-                let mut x = normalize(&img, &cfg.normalize)?;
-                if let Some(s) = shifts {
-                    roll_azimuth_in_place(&mut x, s.get(i).copied().unwrap_or(0) as isize);
-                }
-                Ok(x)
+                let roll = shifts.and_then(|s| s.get(i)).copied().unwrap_or(0);
+                let img = read_input(&readings[i], model.input, roll as isize)?;
+                Ok(normalize(&img, &model.normalize)?)
             })
             .collect::<Result<Vec<_>>>()?;
-        out.extend(enc.describe(&images, cfg.input)?);
+        out.extend(model.encoder.describe(&images, model.input)?);
     }
     Ok(out)
 }
 
 fn evaluate_set(
-    enc: &RadarEncoder,
+    learned: &[Learned],
     kind: DatasetKind,
     set: &EvaluationSet,
     cfg: &TrainRadarConfig,
@@ -763,22 +1040,29 @@ fn evaluate_set(
         )?;
     }
 
-    // RadarLoc.
-    let dim = enc.model.descriptor_dim();
-    let map = DescriptorIndex::new(Descriptors::new(
-        "map descriptors",
-        descriptors(enc, &set.map, None, cfg)?,
-        dim,
-    )?)?;
-    let net_shifts = random_column_shifts(nq, cfg.input.width, seed.wrapping_add(1));
-    for rotation in [QueryRotation::None, QueryRotation::Random] {
-        let shifts = (rotation == QueryRotation::Random).then_some(net_shifts.as_slice());
-        let q = Descriptors::new(
-            "query descriptors",
-            descriptors(enc, &set.query, shifts, cfg)?,
+    // Learned models: the same random rotations (columns of the prepared 384-column
+    // image, i.e. multiples of 360° / 384) for every model.
+    let net_shifts = random_column_shifts(nq, NETWORK_SIZE.width, seed.wrapping_add(1));
+    for model in learned {
+        let dim = model.encoder.descriptor_dim();
+        let map = DescriptorIndex::new(Descriptors::new(
+            "map descriptors",
+            descriptors(model, &set.map, None, cfg.eval.batch_size)?,
             dim,
-        )?;
-        report.push("RadarLoc", rotation, eval.evaluate_descriptors(&map, &q)?)?;
+        )?)?;
+        for rotation in [QueryRotation::None, QueryRotation::Random] {
+            let shifts = (rotation == QueryRotation::Random).then_some(net_shifts.as_slice());
+            let q = Descriptors::new(
+                "query descriptors",
+                descriptors(model, &set.query, shifts, cfg.eval.batch_size)?,
+                dim,
+            )?;
+            report.push(
+                &model.method,
+                rotation,
+                eval.evaluate_descriptors(&map, &q)?,
+            )?;
+        }
     }
     log::info!(
         "evaluated {} {} ({} map, {} queries) in {:.1} s",
@@ -884,6 +1168,7 @@ mod tests {
             input: InputConfig {
                 width: 768,
                 height: 128,
+                ..InputConfig::default()
             },
             ..TrainRadarConfig::default()
         };

@@ -6,9 +6,11 @@ use std::path::Path;
 use radarloc_datasets::TupleConfig;
 use radarloc_experiments::config::load_toml_or_default;
 use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
-use radarloc_experiments::train_radar::{run, InputConfig, TrainRadarConfig, TrainRadarRequest};
+use radarloc_experiments::train_radar::{
+    run, InputConfig, RadarModelKind, TrainRadarConfig, TrainRadarRequest,
+};
 use radarloc_metric::{BatchSamplerConfig, EpochRecord};
-use radarloc_radar_net::RadarLocConfig;
+use radarloc_radar_net::{RadarLocConfig, Vgg16NetVladConfig};
 use radarloc_retrieval::{EvaluationReport, QueryRotation};
 
 fn tiny_config() -> TrainRadarConfig {
@@ -22,6 +24,7 @@ fn tiny_config() -> TrainRadarConfig {
         input: InputConfig {
             width: 64,
             height: 32,
+            ..InputConfig::default()
         },
         ..TrainRadarConfig::default()
     };
@@ -74,6 +77,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
         repo_root: tmp.path().to_path_buf(),
         run_dir: Some(run_dir.clone()),
         resume: None,
+        with_runs: Vec::new(),
     };
     let report = run(&req).unwrap();
 
@@ -188,6 +192,91 @@ fn train_radar_runs_end_to_end_and_resumes() {
         vec![0, 1, 2]
     );
     assert_eq!(recs3[..2], recs[..]);
+
+    // The VGG-16/NetVLAD baseline through the same trainer, with the RadarLoc run above
+    // evaluated beside it (--with-run): its rows must reproduce the RadarLoc run's own
+    // figures exactly (same weights, sets and rotations), VGG rows come first.
+    let mut vcfg = cfg.clone();
+    vcfg.network = RadarModelKind::Vgg16Netvlad;
+    vcfg.vgg = Vgg16NetVladConfig {
+        channels: [4, 8, 8, 16, 16],
+        clusters: 8,
+        output_dim: 16,
+        ..Vgg16NetVladConfig::default()
+    };
+    vcfg.input = InputConfig {
+        width: 48,
+        height: 16,
+        ..InputConfig::default()
+    };
+    vcfg.train.epochs = 1;
+    let vgg_dir = tmp.path().join("vgg");
+    let vgg = run(&TrainRadarRequest {
+        config: vcfg,
+        run_dir: Some(vgg_dir.clone()),
+        resume: None,
+        with_runs: vec![run_dir.clone()],
+        ..req.clone()
+    })
+    .unwrap();
+    assert_eq!(vgg.epochs, 1);
+    assert!(vgg_dir.join("weights.safetensors").is_file());
+    for (s, own) in vgg.sets.iter().zip(&resumed.sets) {
+        assert_eq!(s.set, own.set);
+        let names: Vec<&str> = s.methods.iter().map(|m| m.method.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "Ring key",
+                "ScanContext",
+                "Ring key",
+                "ScanContext",
+                "VGG-16/NetVLAD",
+                "VGG-16/NetVLAD",
+                "RadarLoc",
+                "RadarLoc"
+            ],
+            "{}",
+            s.set
+        );
+        let rl = |r: &EvaluationReport| -> Vec<radarloc_retrieval::RecallResult> {
+            r.methods
+                .iter()
+                .filter(|m| m.method == "RadarLoc")
+                .map(|m| m.result.clone())
+                .collect()
+        };
+        assert_eq!(rl(s), rl(own), "{}: RadarLoc rows differ", s.set);
+    }
+    let md = std::fs::read_to_string(vgg_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("| VGG-16/NetVLAD |") && md.contains("| RadarLoc |"),
+        "{md}"
+    );
+
+    // A folder without trained weights is refused before any training.
+    let err = run(&TrainRadarRequest {
+        config: cfg.clone(),
+        run_dir: Some(tmp.path().join("other")),
+        resume: None,
+        with_runs: vec![tmp.path().join("nowhere")],
+        ..req.clone()
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("nowhere"), "{err}");
+}
+
+#[test]
+fn model_kind_names_round_trip() {
+    for k in RadarModelKind::ALL {
+        assert_eq!(RadarModelKind::parse(k.name()).unwrap(), k);
+    }
+    let e = RadarModelKind::parse("resnet").unwrap_err().to_string();
+    assert!(e.contains("resnet") && e.contains("vgg16-netvlad"), "{e}");
+    // The config spelling is the command-line one.
+    let c: TrainRadarConfig = toml::from_str("network = \"vgg16-netvlad\"").unwrap();
+    assert_eq!(c.network, RadarModelKind::Vgg16Netvlad);
 }
 
 #[test]
@@ -199,6 +288,7 @@ fn missing_data_root_is_a_clear_error() {
         repo_root: tmp.path().to_path_buf(),
         run_dir: Some(tmp.path().join("run")),
         resume: None,
+        with_runs: Vec::new(),
     };
     let err = run(&req).unwrap_err().to_string();
     assert!(err.contains("nowhere") && err.contains("MulRan"), "{err}");

@@ -5,11 +5,13 @@ use std::path::{Path, PathBuf};
 
 use radarloc_experiments::config::load_toml_or_default;
 use radarloc_experiments::train_radar::{
-    run as run_experiment, TrainRadarConfig, TrainRadarRequest, CONFIG_FILE,
+    run as run_experiment, RadarModelKind, TrainRadarConfig, TrainRadarRequest, CONFIG_FILE,
 };
 
 /// Config used when neither `--config` nor `--data-root` is given (the synthetic default).
 const SYNTHETIC_CONFIG: &str = "configs/radarloc-synthetic.toml";
+/// The same for `--model vgg16-netvlad`.
+const VGG_SYNTHETIC_CONFIG: &str = "configs/vgg16-netvlad-synthetic.toml";
 
 /// Arguments of `train-radar`.
 #[derive(clap::Args)]
@@ -28,6 +30,19 @@ pub struct Args {
     /// Resume the run in this folder (its config.toml is used).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Network to train: `radarloc` or `vgg16-netvlad` (the VGG-16/NetVLAD baseline;
+    /// default config on the synthetic data: configs/vgg16-netvlad-synthetic.toml).
+    /// Overrides the config's `network`.
+    #[arg(long, value_name = "MODEL")]
+    model: Option<String>,
+    /// Also evaluate the trained model of an earlier run folder (its config.toml and
+    /// weights.safetensors) on the same sets and rotations, as extra rows of every table;
+    /// repeatable. E.g. train the baseline first
+    /// (`train-radar --model vgg16-netvlad --run-dir runs/vgg`), then
+    /// `train-radar --with-run runs/vgg` for one report with Ring key, ScanContext,
+    /// VGG-16/NetVLAD and RadarLoc.
+    #[arg(long, value_name = "RUN_DIR")]
+    with_run: Vec<PathBuf>,
     /// Run folder (default runs/<UTC time>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
@@ -48,12 +63,31 @@ fn repo_root() -> PathBuf {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let root = repo_root();
+    let model = args
+        .model
+        .as_deref()
+        .map(RadarModelKind::parse)
+        .transpose()?;
+    let synthetic_config = match model {
+        Some(RadarModelKind::Vgg16Netvlad) => VGG_SYNTHETIC_CONFIG,
+        _ => SYNTHETIC_CONFIG,
+    };
     let mut config: TrainRadarConfig = match (&args.resume, &args.config, &args.data_root) {
         (Some(dir), _, _) => load_toml_or_default(Some(&dir.join(CONFIG_FILE)))?,
         (None, Some(c), _) => load_toml_or_default(Some(c))?,
-        (None, None, None) => load_toml_or_default(Some(&root.join(SYNTHETIC_CONFIG)))?,
+        (None, None, None) => load_toml_or_default(Some(&root.join(synthetic_config)))?,
         (None, None, Some(_)) => TrainRadarConfig::default(),
     };
+    if let Some(m) = model {
+        if args.resume.is_some() && m != config.network {
+            anyhow::bail!(
+                "--model {} differs from the resumed run's network {}",
+                m.name(),
+                config.network.name()
+            );
+        }
+        config.network = m;
+    }
     if let Some(e) = args.epochs {
         config.train.epochs = e;
     }
@@ -69,6 +103,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         repo_root: root,
         run_dir: args.run_dir,
         resume: args.resume,
+        with_runs: args.with_run,
     })?;
     println!(
         "{:<12} {:<28} {:>10} {:>10}",
