@@ -33,6 +33,10 @@ enum Command {
     EmbedRadar(commands::embed_radar::Args),
     /// Train RadarLoc and evaluate it beside the baselines (the paper's main experiment).
     TrainRadar(commands::train_radar::Args),
+    /// Train MinkLoc (the LiDAR branch) and evaluate it on every LiDAR evaluation set.
+    TrainLidar(commands::train_lidar::Args),
+    /// Train (or load) RadarLoc and MinkLoc on the same data and print the paper's Table 3.
+    CompareRadarLidar(commands::compare_radar_lidar::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -45,5 +49,7 @@ fn main() -> anyhow::Result<()> {
         Command::Baselines(args) => commands::baselines::run(args),
         Command::EmbedRadar(args) => commands::embed_radar::run(args),
         Command::TrainRadar(args) => commands::train_radar::run(args),
+        Command::TrainLidar(args) => commands::train_lidar::run(args),
+        Command::CompareRadarLidar(args) => commands::compare_radar_lidar::run(args),
     }
 }

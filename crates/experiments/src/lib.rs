@@ -2,6 +2,7 @@
 //! configs and run folders; `xtask` calls into it, nothing else depends on it.
 
 pub mod baselines;
+pub mod compare;
 pub mod config;
 pub mod embed;
 mod error;

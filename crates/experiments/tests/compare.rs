@@ -1,0 +1,190 @@
+//! `compare-radar-lidar` end to end on a tiny synthetic Sejong world (radar + Ouster LiDAR):
+//! both models trained on the same traversals and evaluated on the same sequences, Table 3,
+//! plots; then the same comparison from the saved weights gives the same table.
+
+use radarloc_datasets::TupleConfig;
+use radarloc_experiments::compare::{run, table3_markdown, CompareConfig, CompareRequest};
+use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
+use radarloc_experiments::train_lidar::TrainLidarConfig;
+use radarloc_experiments::train_radar::{InputConfig, TrainRadarConfig};
+use radarloc_lidar_net::MinkLocConfig;
+use radarloc_metric::BatchSamplerConfig;
+use radarloc_radar_net::RadarLocConfig;
+
+fn sampler() -> BatchSamplerConfig {
+    BatchSamplerConfig {
+        batch_size: 8,
+        batch_size_limit: 8,
+        ..BatchSamplerConfig::default()
+    }
+}
+
+fn tiny_config() -> CompareConfig {
+    let tuples = TupleConfig {
+        positive_radius_m: 2.0,
+        non_negative_radius_m: 5.0,
+    };
+    let mut radar = TrainRadarConfig {
+        model: RadarLocConfig {
+            planes: [8, 16, 16, 32],
+            conv0_channels: 8,
+            fpn_channels: 32,
+            ..RadarLocConfig::default()
+        },
+        input: InputConfig {
+            width: 64,
+            height: 32,
+            ..InputConfig::default()
+        },
+        ..TrainRadarConfig::default()
+    };
+    radar.train.epochs = 1;
+    radar.train.progress = false;
+    radar.train.sampler = sampler();
+    radar.train.val_batch_size = 8;
+    radar.train.val_max_batches = 1;
+    radar.eval.batch_size = 8;
+    radar.prepare.tuples = tuples;
+    let mut lidar = TrainLidarConfig {
+        model: MinkLocConfig {
+            planes: vec![8, 16, 16, 16],
+            conv0_planes: 8,
+            top_down: 1,
+            output_dim: 16,
+            ..MinkLocConfig::default()
+        },
+        ..TrainLidarConfig::default()
+    };
+    lidar.train.epochs = 1;
+    lidar.train.progress = false;
+    lidar.train.sampler = sampler();
+    lidar.train.val_batch_size = 8;
+    lidar.train.val_max_batches = 1;
+    lidar.eval.batch_size = 8;
+    lidar.prepare.tuples = tuples;
+    CompareConfig {
+        radar,
+        lidar,
+        ..CompareConfig::default()
+    }
+}
+
+#[test]
+fn compare_trains_both_then_reloads_the_same_table() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let synth = SynthConfig {
+        presets: vec![Preset::Sejong],
+        scale: Scale::Tiny,
+        sensors: Sensors::parse("radar,lidar").unwrap(),
+        ..SynthConfig::default()
+    };
+    ensure_synthetic(&synth, &data).unwrap();
+    let cfg = tiny_config();
+    let first_dir = tmp.path().join("cmp1");
+    let req = CompareRequest {
+        config: cfg.clone(),
+        data_root: Some(data.clone()),
+        repo_root: tmp.path().to_path_buf(),
+        run_dir: Some(first_dir.clone()),
+        radar_weights: None,
+        lidar_weights: None,
+    };
+    let report = run(&req).unwrap();
+    for f in [
+        "config.toml",
+        "report.json",
+        "report.md",
+        "recall_sejong_5m.png",
+        "recall_sejong_10m.png",
+        "radar/weights.safetensors",
+        "lidar/weights.safetensors",
+        "lidar/report.md",
+    ] {
+        assert!(first_dir.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(report.radar.epochs, 1);
+    assert_eq!(report.lidar.epochs, 1);
+    let methods: Vec<&str> = report.table.iter().map(|e| e.method.as_str()).collect();
+    assert_eq!(
+        methods,
+        vec!["RadarLoc", "MinkLoc", "MinkLoc (subsampled)", "Ring key"]
+    );
+    let radar = &report.table[0];
+    let lidar = &report.table[1];
+    let sub = &report.table[2];
+    // The subsampled LiDAR set has at most the radar set's size (all of it when the LiDAR
+    // set is the smaller one).
+    assert_eq!(sub.map_scans, lidar.map_scans.min(radar.map_scans));
+    assert!(sub.query_scans <= lidar.query_scans);
+    for e in &report.table {
+        let (a, b) = (e.at_5m.unwrap(), e.at_10m.unwrap());
+        assert!((0.0..=1.0).contains(&a) && b >= a, "{e:?}");
+        assert!(e.map_scans > 0 && e.query_scans > 0, "{e:?}");
+    }
+    let md = std::fs::read_to_string(first_dir.join("report.md")).unwrap();
+    assert!(md.contains(&table3_markdown(&report.table)), "{md}");
+    assert!(md.contains("| MinkLoc (subsampled) |"), "{md}");
+
+    // From the saved weights: nothing trained, the same table.
+    let second_dir = tmp.path().join("cmp2");
+    let again = run(&CompareRequest {
+        run_dir: Some(second_dir.clone()),
+        radar_weights: Some(first_dir.join("radar")),
+        lidar_weights: Some(first_dir.join("lidar/checkpoint.safetensors")),
+        ..req.clone()
+    })
+    .unwrap();
+    assert_eq!(again.radar.epochs, 1);
+    assert_eq!(again.lidar.epochs, 1);
+    assert!(
+        !second_dir.join("lidar/metrics.jsonl").is_file()
+            || std::fs::read_to_string(second_dir.join("lidar/metrics.jsonl"))
+                .unwrap()
+                .is_empty()
+    );
+    for (a, b) in report.table.iter().zip(&again.table) {
+        assert_eq!(
+            (a.at_5m, a.at_10m),
+            (b.at_5m, b.at_10m),
+            "{} {}",
+            a.set,
+            a.method
+        );
+    }
+    // A finished comparison folder is not overwritten.
+    let err = run(&req).unwrap_err().to_string();
+    assert!(err.contains("already holds"), "{err}");
+    // Weights that are not there: a clear error.
+    let err = run(&CompareRequest {
+        run_dir: Some(tmp.path().join("cmp3")),
+        radar_weights: Some(tmp.path().join("missing")),
+        ..req.clone()
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("missing") && err.contains("checkpoint"),
+        "{err}"
+    );
+}
+
+#[test]
+fn shipped_compare_configs_parse() {
+    let root = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs"));
+    let paper = CompareConfig::from_toml(&root.join("compare.toml")).unwrap();
+    assert_eq!(paper.radar, TrainRadarConfig::default());
+    assert_eq!(paper.lidar, TrainLidarConfig::default());
+    assert_eq!(paper.synthetic.scale, Scale::Paper);
+    let synth = CompareConfig::from_toml(&root.join("compare-synthetic.toml")).unwrap();
+    // The networks, quantisation and augmentation stay the paper's; only data and epochs shrink.
+    assert_eq!(synth.lidar.model, MinkLocConfig::default());
+    assert_eq!(
+        synth.lidar.preprocess,
+        TrainLidarConfig::default().preprocess
+    );
+    assert_eq!(synth.lidar.augment, TrainLidarConfig::default().augment);
+    assert_eq!(synth.lidar.train.optimizer.weight_decay, 1e-4);
+    assert_eq!(synth.radar.train.optimizer.weight_decay, 1e-3);
+    assert!(synth.lidar.train.epochs < 80 && synth.radar.train.epochs < 120);
+}
