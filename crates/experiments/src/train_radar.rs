@@ -1,6 +1,13 @@
-//! `train-radar`: the paper's main experiment. Train RadarLoc on the Sejong training split
-//! (outside the test regions), then evaluate it beside Ring key and ScanContext on every
-//! evaluation set, with and without randomly rotated queries (Table 2).
+//! `train-radar`: the paper's main experiment. Train RadarLoc (or the VGG-16/NetVLAD
+//! baseline, `network = "vgg16-netvlad"`) on the Sejong training split (outside the test
+//! regions), then evaluate it beside Ring key and ScanContext on every evaluation set,
+//! with and without randomly rotated queries (Table 2). Trained models of earlier runs
+//! ([`TrainRadarRequest::with_runs`]) are evaluated on the same sets and rotations as extra
+//! rows, so one report can hold Ring key, ScanContext, VGG-16/NetVLAD and RadarLoc.
+//!
+//! Rotations: the training roll and the evaluation's random query rotation are drawn in
+//! columns of the prepared 384-column image (multiples of 360° / 384) and applied before
+//! the image is downsampled to a smaller network input ([`InputConfig::roll_before_resize`]).
 //!
 //! With no data root the synthetic default (`small`, radar only) is generated into
 //! `<repo>/data/synthetic-small` if absent, and prepared as MulRan and RobotCar data; the
@@ -1156,6 +1163,22 @@ mod tests {
         assert_eq!(s.len(), 15, "{s}");
         assert_eq!(&s[8..9], "-");
         assert!(s[..4].parse::<u32>().unwrap() >= 2024);
+    }
+
+    #[test]
+    fn shipped_configs_parse_and_validate() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for (file, network) in [
+            ("radarloc.toml", RadarModelKind::Radarloc),
+            ("radarloc-synthetic.toml", RadarModelKind::Radarloc),
+            ("vgg16-netvlad.toml", RadarModelKind::Vgg16Netvlad),
+            ("vgg16-netvlad-synthetic.toml", RadarModelKind::Vgg16Netvlad),
+        ] {
+            let c: TrainRadarConfig =
+                crate::config::load_toml_or_default(Some(&dir.join(file))).unwrap();
+            c.validate().unwrap();
+            assert_eq!(c.network, network, "{file}");
+        }
     }
 
     #[test]
