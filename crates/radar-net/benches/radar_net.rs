@@ -89,7 +89,10 @@ fn bench_ops(c: &mut Criterion) {
         b.iter(|| kernels::cyl_conv2d_bwd_input(&gy, &w, &dims, 1, 1).expect("bwd-input"))
     });
     g.bench_function("bwd_weight_custom", |b| {
-        b.iter(|| kernels::cyl_conv2d_bwd_weight(&x, &gy, w.dims(), 1, 1).expect("bwd-weight"))
+        b.iter(|| {
+            kernels::cyl_conv2d_bwd_weight(&x, &gy, w.dims(), 1, 1, kernels::ConvAlgo::Auto)
+                .expect("bwd-weight")
+        })
     });
     g.bench_function("fwd_stock_cylpad", |b| {
         b.iter(|| stock::cyl_conv2d(&x, &w, 1, 1).expect("fwd"))

@@ -6,6 +6,7 @@ mod common;
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor, Var};
 use common::rel_to_max;
+use radarloc_radar_net::kernels::ConvAlgo;
 use radarloc_radar_net::{kernels, stock};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -76,11 +77,23 @@ fn check_conv(
     s: usize,
     dtype: DType,
 ) -> Result<()> {
+    check_conv_with(rng, dims, co, k, s, dtype, ConvAlgo::Auto)
+}
+
+fn check_conv_with(
+    rng: &mut ChaCha8Rng,
+    dims: [usize; 4],
+    co: usize,
+    k: usize,
+    s: usize,
+    dtype: DType,
+    algo: ConvAlgo,
+) -> Result<()> {
     let p = k / 2;
     let tol = if dtype == DType::F64 { 1e-12 } else { 2e-6 };
     let x = Var::from_tensor(&randn(rng, &dims, dtype)?)?;
     let w = Var::from_tensor(&randn(rng, &[co, dims[1], k, k], dtype)?)?;
-    let y = kernels::cyl_conv2d(x.as_tensor(), w.as_tensor(), s, p)?;
+    let y = kernels::cyl_conv2d_with(x.as_tensor(), w.as_tensor(), s, p, algo)?;
     let g = randn(rng, y.dims(), dtype)?;
     let grads = (&y * &g)?.sum_all()?.backward()?;
     let dx = grads.get(x.as_tensor()).expect("dx");
@@ -98,7 +111,7 @@ fn check_conv(
         dxn[xi] += gv[yi] * wv[wi];
         dwn[wi] += gv[yi] * xv[xi];
     });
-    let tag = format!("conv {dims:?} co={co} k={k} s={s} {dtype:?}");
+    let tag = format!("conv {dims:?} co={co} k={k} s={s} {dtype:?} {algo:?}");
     let cpu = &Device::Cpu;
     for (name, got, want) in [
         ("fwd", &y, Tensor::from_vec(yn, y.dims(), cpu)?),
@@ -144,6 +157,55 @@ fn cyl_conv_matches_stock_and_loops() -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[test]
+fn direct_and_gemm_kernels_match_stock_and_loops_on_every_shape_class() -> Result<()> {
+    if !std::arch::is_x86_feature_detected!("avx512f") {
+        eprintln!("no AVX-512F on this CPU: ConvAlgo::Direct falls back to GEMM (checked anyway)");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for algo in [ConvAlgo::Direct, ConvAlgo::Gemm] {
+        for &(k, s) in &[(1, 1), (1, 2), (3, 1), (3, 2), (5, 1), (5, 2)] {
+            // batch 1, odd sizes, channel counts that are not multiples of the 6-channel
+            // tile, images wider than one 64-output tile
+            for &(dims, co) in &[
+                ([1, 3, 7, 8], 5),
+                ([2, 4, 8, 7], 7),
+                ([1, 2, 9, 11], 13),
+                ([3, 5, 12, 70], 6),
+                ([1, 1, 16, 48], 32),
+            ] {
+                check_conv_with(&mut rng, dims, co, k, s, DType::F32, algo)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn grouped_gemm_over_several_image_groups_matches_loops() -> Result<()> {
+    // 72 x 6144 im2col values per image: the GEMM path groups at most two images, so a
+    // batch of 5 runs several groups (and, with two threads, groups in parallel)
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    check_conv_with(
+        &mut rng,
+        [5, 8, 64, 96],
+        4,
+        3,
+        1,
+        DType::F64,
+        ConvAlgo::Gemm,
+    )?;
+    check_conv_with(
+        &mut rng,
+        [5, 8, 64, 96],
+        4,
+        3,
+        2,
+        DType::F32,
+        ConvAlgo::Gemm,
+    )
 }
 
 #[test]
@@ -245,7 +307,14 @@ fn standalone_backward_ops_match_autograd() -> Result<()> {
     let g = randn(&mut rng, y.dims(), DType::F64)?;
     let grads = (&y * &g)?.sum_all()?.backward()?;
     let dx = kernels::cyl_conv2d_bwd_input(&g, w.as_tensor(), &dims, 1, 1)?;
-    let dw = kernels::cyl_conv2d_bwd_weight(x.as_tensor(), &g, &[5, 6, 3, 3], 1, 1)?;
+    let dw = kernels::cyl_conv2d_bwd_weight(
+        x.as_tensor(),
+        &g,
+        &[5, 6, 3, 3],
+        1,
+        1,
+        kernels::ConvAlgo::Auto,
+    )?;
     anyhow::ensure!(rel_to_max(&dx, grads.get(x.as_tensor()).expect("dx"))? < 1e-14);
     anyhow::ensure!(rel_to_max(&dw, grads.get(w.as_tensor()).expect("dw"))? < 1e-14);
     Ok(())

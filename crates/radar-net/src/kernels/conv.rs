@@ -6,11 +6,45 @@
 //! ever made). Images of a batch run in parallel on rayon; a batch of one parallelises
 //! inside the GEMM instead.
 
+use super::direct;
 use super::gemm_util::{matmul, outer_parallelism, View};
+use super::scratch::{Pooled, Scratch};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use gemm::Parallelism;
 use rayon::prelude::*;
+
+/// Which implementation a cylindrical convolution runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ConvAlgo {
+    /// [`ConvAlgo::Direct`] where it is available and faster for the shape, else
+    /// [`ConvAlgo::Gemm`].
+    #[default]
+    Auto,
+    /// im2col / col2im + the `gemm` crate (any CPU, f32 and f64).
+    Gemm,
+    /// The direct AVX-512 kernels for f32 (forward and backward-weight; backward-input
+    /// stays on GEMM). Falls back to [`ConvAlgo::Gemm`] for f64 or without AVX-512F.
+    Direct,
+}
+
+impl ConvAlgo {
+    /// Whether the direct kernel runs for an f32 convolution of geometry `g`; `min_pixels`
+    /// is the smallest output image [`ConvAlgo::Auto`] takes it for.
+    fn direct(self, g: &CylConvGeom, min_pixels: usize) -> bool {
+        match self {
+            ConvAlgo::Gemm => false,
+            ConvAlgo::Direct => super::direct::available(),
+            ConvAlgo::Auto => g.npix() >= min_pixels && super::direct::available(),
+        }
+    }
+}
+
+/// Output pixels per image from which [`ConvAlgo::Auto`] runs the direct forward (measured
+/// on the RadarLoc layers, `examples/layers.rs`: faster from 8 × 24 outputs on).
+const DIRECT_FWD_MIN_PIXELS: usize = 192;
+/// The same for the direct backward-weight (faster from 16 × 48 outputs on).
+const DIRECT_BWDW_MIN_PIXELS: usize = 768;
 
 /// Geometry of one cylindrical convolution, validated against the operand shapes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,74 +135,64 @@ impl CylConvGeom {
     pub fn flops(&self) -> f64 {
         2.0 * (self.b * self.co * self.npix() * self.kdim()) as f64
     }
-    /// Width index read by output column `ow` for kernel column `kw` (circular).
-    fn src_col(&self, ow: usize, kw: usize) -> usize {
-        let j = ow * self.stride + kw + self.w - self.pad; // j >= 0 as pad <= w
-        j % self.w
-    }
-    /// Output columns `[lo, hi)` whose kernel column `kw` reads inside `[0, w)` without
-    /// wrapping, and the input column read by `lo`.
-    fn interior(&self, kw: usize) -> (usize, usize, usize) {
-        let s = self.stride;
-        let lo = if kw < self.pad {
-            (self.pad - kw).div_ceil(s)
-        } else {
-            0
-        };
-        let hi = match (self.w - 1 + self.pad).checked_sub(kw) {
-            Some(last) => (last / s + 1).min(self.wo),
-            None => 0,
-        };
-        if lo >= hi {
-            return (0, 0, 0);
+}
+
+/// Padded rows of one image split into stride phases: `ph[ci][r][q][j] = xpad[r][j·s + q]`
+/// for the padded image `xpad` (`H + 2p` rows, zero rows above and below; `W + 2p` columns,
+/// circular). With this layout every im2col row segment is one contiguous copy.
+#[derive(Clone, Copy)]
+struct Phases {
+    /// Padded rows.
+    hp: usize,
+    /// Columns per phase.
+    wq: usize,
+    /// Elements of one image.
+    len: usize,
+}
+
+impl Phases {
+    fn new(g: &CylConvGeom) -> Self {
+        let hp = g.h + 2 * g.pad;
+        let wq = (g.w + 2 * g.pad).div_ceil(g.stride);
+        Self {
+            hp,
+            wq,
+            len: g.ci * hp * g.stride * wq,
         }
-        (lo, hi, lo * s + kw - self.pad)
     }
-    /// Height index read by output row `oh` for kernel row `kh`, `None` in the zero padding.
-    fn src_row(&self, oh: usize, kh: usize) -> Option<usize> {
-        (oh * self.stride + kh)
-            .checked_sub(self.pad)
-            .filter(|&i| i < self.h)
+    /// Offset of phase row `(ci, r, q)`.
+    fn row(&self, g: &CylConvGeom, ci: usize, r: usize, q: usize) -> usize {
+        ((ci * self.hp + r) * g.stride + q) * self.wq
+    }
+    /// True when the phase layout is the input itself (no padding, stride 1).
+    fn is_identity(g: &CylConvGeom) -> bool {
+        g.pad == 0 && g.stride == 1
     }
 }
 
-/// im2col of one image: `col[(ci, kh, kw), (oh, ow)]`, circular in width, zero in height.
-fn im2col<T: WithDType>(g: &CylConvGeom, x: &[T], col: &mut [T]) {
-    let (k, npix, hw) = (g.k, g.npix(), g.h * g.w);
+/// Fills `ph` (every element) from one image `x`.
+fn split_phases<T: WithDType>(g: &CylConvGeom, pl: &Phases, x: &[T], ph: &mut [T]) {
+    let (p, s, w) = (g.pad, g.stride, g.w);
+    let wpad = w + 2 * p;
     let zero = T::from_f64(0.0);
+    let mut prow = vec![zero; pl.wq * s];
     for ci in 0..g.ci {
-        let xc = &x[ci * hw..(ci + 1) * hw];
-        for kh in 0..k {
-            for kw in 0..k {
-                let row = &mut col[((ci * k + kh) * k + kw) * npix..][..npix];
-                for oh in 0..g.ho {
-                    let dst = &mut row[oh * g.wo..(oh + 1) * g.wo];
-                    match g.src_row(oh, kh) {
-                        None => dst.fill(zero),
-                        Some(ih) => {
-                            let src = &xc[ih * g.w..(ih + 1) * g.w];
-                            if g.stride == 1 {
-                                // contiguous runs: [start..w) then wrap to [0..)
-                                let start = g.src_col(0, kw);
-                                let first = (g.w - start).min(g.wo);
-                                dst[..first].copy_from_slice(&src[start..start + first]);
-                                let mut done = first;
-                                while done < g.wo {
-                                    let n = (g.wo - done).min(g.w);
-                                    dst[done..done + n].copy_from_slice(&src[..n]);
-                                    done += n;
-                                }
-                            } else {
-                                let (lo, hi, j0) = g.interior(kw);
-                                for (d, v) in dst[lo..hi]
-                                    .iter_mut()
-                                    .zip(src[j0..].iter().step_by(g.stride))
-                                {
-                                    *d = *v;
-                                }
-                                for ow in (0..lo).chain(hi..g.wo) {
-                                    dst[ow] = src[g.src_col(ow, kw)];
-                                }
+        for r in 0..pl.hp {
+            let base = pl.row(g, ci, r, 0);
+            let dst = &mut ph[base..base + s * pl.wq];
+            match r.checked_sub(p).filter(|&ih| ih < g.h) {
+                None => dst.fill(zero),
+                Some(ih) => {
+                    let src = &x[(ci * g.h + ih) * w..][..w];
+                    let target: &mut [T] = if s == 1 { dst } else { &mut prow };
+                    // circular padding: [w - p, w) ++ [0, w) ++ [0, p)
+                    target[..p].copy_from_slice(&src[w - p..]);
+                    target[p..p + w].copy_from_slice(src);
+                    target[p + w..wpad].copy_from_slice(&src[..p]);
+                    if s > 1 {
+                        for (q, d) in dst.chunks_exact_mut(pl.wq).enumerate() {
+                            for (o, v) in d.iter_mut().zip(prow[q..].iter().step_by(s)) {
+                                *o = *v;
                             }
                         }
                     }
@@ -178,245 +202,236 @@ fn im2col<T: WithDType>(g: &CylConvGeom, x: &[T], col: &mut [T]) {
     }
 }
 
-/// col2im of one image: `dx += scatter(dcol)` along the same index maps as [`im2col`].
-fn col2im_add<T: WithDType>(g: &CylConvGeom, dcol: &[T], dx: &mut [T]) {
-    let (k, npix, hw) = (g.k, g.npix(), g.h * g.w);
+/// im2col of one image into columns `[off, off + Ho·Wo)` of `col` (row stride `ld`):
+/// `col[(ci, kh, kw), (oh, ow)] = xpad[oh·s + kh][ow·s + kw]`. Writes every element of
+/// those columns.
+fn im2col<T: Pooled>(g: &CylConvGeom, x: &[T], col: &mut [T], ld: usize, off: usize) {
+    let (k, s, npix) = (g.k, g.stride, g.npix());
+    let pl = Phases::new(g);
+    let mut buf;
+    let ph: &[T] = if Phases::is_identity(g) {
+        x
+    } else {
+        buf = Scratch::take(pl.len);
+        split_phases(g, &pl, x, &mut buf);
+        &buf
+    };
     for ci in 0..g.ci {
-        let xc = &mut dx[ci * hw..(ci + 1) * hw];
         for kh in 0..k {
             for kw in 0..k {
-                let row = &dcol[((ci * k + kh) * k + kw) * npix..][..npix];
-                for oh in 0..g.ho {
-                    let Some(ih) = g.src_row(oh, kh) else {
-                        continue;
-                    };
-                    let src = &row[oh * g.wo..(oh + 1) * g.wo];
-                    let dst = &mut xc[ih * g.w..(ih + 1) * g.w];
-                    if g.stride == 1 {
-                        let start = g.src_col(0, kw);
-                        let first = (g.w - start).min(g.wo);
-                        for (d, s) in dst[start..start + first].iter_mut().zip(&src[..first]) {
-                            *d += *s;
-                        }
-                        let mut done = first;
-                        while done < g.wo {
-                            let n = (g.wo - done).min(g.w);
-                            for (d, s) in dst[..n].iter_mut().zip(&src[done..done + n]) {
-                                *d += *s;
-                            }
-                            done += n;
-                        }
-                    } else {
-                        let (lo, hi, j0) = g.interior(kw);
-                        for (d, v) in dst[j0..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
-                            *d += *v;
-                        }
-                        for ow in (0..lo).chain(hi..g.wo) {
-                            dst[g.src_col(ow, kw)] += src[ow];
-                        }
-                    }
+                let row = &mut col[((ci * k + kh) * k + kw) * ld + off..][..npix];
+                let (q, j0) = (kw % s, kw / s);
+                for (oh, dst) in row.chunks_exact_mut(g.wo).enumerate() {
+                    let src = pl.row(g, ci, oh * s + kh, q) + j0;
+                    dst.copy_from_slice(&ph[src..src + g.wo]);
                 }
             }
         }
     }
 }
 
-/// Padded copy of one image, `(Ci, H + 2p, W + 2p)`: circular along the width, zeros
-/// along the height.
-fn pad_image<T: WithDType>(g: &CylConvGeom, x: &[T], xp: &mut Vec<T>) {
-    let (p, hp, wp, hw) = (g.pad, g.h + 2 * g.pad, g.w + 2 * g.pad, g.h * g.w);
-    let zero = T::from_f64(0.0);
-    xp.clear();
-    xp.resize(g.ci * hp * wp, zero);
+/// col2im of one image from columns `[off, off + Ho·Wo)` of `dcol` (row stride `ld`):
+/// `dx = scatter(dcol)` along the index maps of [`im2col`]; overwrites all of `dx`.
+fn col2im<T: Pooled>(g: &CylConvGeom, dcol: &[T], ld: usize, off: usize, dx: &mut [T]) {
+    let (k, s, npix, w, p) = (g.k, g.stride, g.npix(), g.w, g.pad);
+    let pl = Phases::new(g);
+    let mut dph = Scratch::<T>::zeroed(pl.len);
     for ci in 0..g.ci {
-        let xc = &x[ci * hw..(ci + 1) * hw];
+        for kh in 0..k {
+            for kw in 0..k {
+                let row = &dcol[((ci * k + kh) * k + kw) * ld + off..][..npix];
+                let (q, j0) = (kw % s, kw / s);
+                for (oh, src) in row.chunks_exact(g.wo).enumerate() {
+                    let d = pl.row(g, ci, oh * s + kh, q) + j0;
+                    for (o, &v) in dph[d..d + g.wo].iter_mut().zip(src) {
+                        *o += v;
+                    }
+                }
+            }
+        }
+    }
+    // fold the padded columns back onto the circle, drop the zero-padding rows
+    let wpad = w + 2 * p;
+    let mut prow = vec![T::from_f64(0.0); pl.wq * s];
+    for ci in 0..g.ci {
         for ih in 0..g.h {
-            let src = &xc[ih * g.w..(ih + 1) * g.w];
-            let dst = &mut xp[(ci * hp + ih + p) * wp..][..wp];
-            dst[p..p + g.w].copy_from_slice(src);
-            dst[..p].copy_from_slice(&src[g.w - p..]);
-            dst[p + g.w..].copy_from_slice(&src[..p]);
-        }
-    }
-}
-
-/// Stride-1 forward of one image without im2col: `k²` GEMMs, one per kernel tap, each
-/// reading a shifted strided view of the padded image (`Co × Ci` times `Ci × N'`) and
-/// accumulating into `acc` (`Co × N'`, rows of the padded width), then compacted to `ob`.
-fn fwd_shifted<T: WithDType>(
-    g: &CylConvGeom,
-    xb: &[T],
-    w: &[T],
-    ob: &mut [T],
-    xp: &mut Vec<T>,
-    acc: &mut Vec<T>,
-    par: Parallelism,
-) {
-    let (k, hp, wp) = (g.k, g.h + 2 * g.pad, g.w + 2 * g.pad);
-    let n = (g.ho - 1) * wp + g.wo;
-    pad_image(g, xb, xp);
-    acc.resize(g.co * n, T::from_f64(0.0));
-    let kk = k * k;
-    for kh in 0..k {
-        for kw in 0..k {
-            let tap = kh * k + kw;
-            let lhs = View {
-                data: &w[tap..],
-                rs: g.ci * kk,
-                cs: kk,
+            let dst = &mut dx[(ci * g.h + ih) * w..][..w];
+            let base = pl.row(g, ci, ih + p, 0);
+            let phased = &dph[base..base + s * pl.wq];
+            let padded: &[T] = if s == 1 {
+                phased
+            } else {
+                for (q, d) in phased.chunks_exact(pl.wq).enumerate() {
+                    for (v, o) in d.iter().zip(prow[q..].iter_mut().step_by(s)) {
+                        *o = *v;
+                    }
+                }
+                &prow
             };
-            let rhs = View {
-                data: &xp[kh * wp + kw..],
-                rs: hp * wp,
-                cs: 1,
-            };
-            matmul(g.co, n, g.ci, acc, tap > 0, lhs, rhs, par);
-        }
-    }
-    let npix = g.npix();
-    for co in 0..g.co {
-        let src = &acc[co * n..];
-        let dst = &mut ob[co * npix..(co + 1) * npix];
-        for oh in 0..g.ho {
-            dst[oh * g.wo..(oh + 1) * g.wo].copy_from_slice(&src[oh * wp..oh * wp + g.wo]);
+            dst.copy_from_slice(&padded[p..p + w]);
+            for (o, v) in dst[..p].iter_mut().zip(&padded[p + w..wpad]) {
+                *o += *v;
+            }
+            for (o, v) in dst[w - p..].iter_mut().zip(&padded[..p]) {
+                *o += *v;
+            }
         }
     }
 }
 
-fn parallel_batch(b: usize) -> bool {
-    b > 1 && rayon::current_num_threads() > 1
+/// Elements of the im2col matrices one GEMM may cover (images are grouped up to this).
+const GROUP_BUDGET: usize = 1 << 20;
+
+/// Images per GEMM: as many as fit [`GROUP_BUDGET`], at most `ceil(B / threads)` so that
+/// every thread gets a group.
+fn group_size(g: &CylConvGeom) -> usize {
+    let per = (g.kdim() * g.npix()).max(1);
+    let nt = rayon::current_num_threads().max(1);
+    (GROUP_BUDGET / per).clamp(1, g.b.div_ceil(nt).max(1))
 }
 
-/// Forward: `out[b] = W (Co × CiKK) · im2col(x[b])`; stride-1 kernels larger than 1 use
-/// shifted GEMMs over a padded copy instead of im2col.
-pub(crate) fn fwd<T: WithDType>(g: &CylConvGeom, x: &[T], w: &[T]) -> Vec<T> {
+/// Copies image-major `(gi, rows, npix)` into row-major `rows × (gi·npix)`.
+fn gather_rows<T: Copy>(src: &[T], rows: usize, npix: usize, dst: &mut [T]) {
+    let ld = dst.len() / rows;
+    for (i, img) in src.chunks_exact(rows * npix).enumerate() {
+        for (r, v) in img.chunks_exact(npix).enumerate() {
+            dst[r * ld + i * npix..][..npix].copy_from_slice(v);
+        }
+    }
+}
+
+/// Inverse of [`gather_rows`].
+fn scatter_rows<T: Copy>(src: &[T], rows: usize, npix: usize, dst: &mut [T]) {
+    let ld = src.len() / rows;
+    for (i, img) in dst.chunks_exact_mut(rows * npix).enumerate() {
+        for (r, v) in img.chunks_exact_mut(npix).enumerate() {
+            v.copy_from_slice(&src[r * ld + i * npix..][..npix]);
+        }
+    }
+}
+
+/// Runs `f(inputs, outputs, parallelism)` over groups of [`group_size`] images: groups in
+/// parallel when there are several and several threads, else one group at a time with a
+/// parallel GEMM.
+fn per_group<T, F>(g: &CylConvGeom, inp: &[T], n_in: usize, out: &mut [T], n_out: usize, f: F)
+where
+    T: WithDType,
+    F: Fn(&[T], &mut [T], Parallelism) + Sync,
+{
+    let gs = group_size(g);
+    if g.b > gs && rayon::current_num_threads() > 1 {
+        out.par_chunks_mut(gs * n_out)
+            .zip(inp.par_chunks(gs * n_in))
+            .for_each(|(o, i)| f(i, o, Parallelism::None));
+    } else {
+        for (o, i) in out.chunks_mut(gs * n_out).zip(inp.chunks(gs * n_in)) {
+            f(i, o, outer_parallelism());
+        }
+    }
+}
+
+/// Forward: `out[b] = W (Co × CiKK) · im2col(x[b])`, several images per GEMM.
+pub(crate) fn fwd<T: Pooled>(g: &CylConvGeom, x: &[T], w: &[T]) -> Vec<T> {
     let mut out = vec![T::from_f64(0.0); g.b * g.out_img()];
     let (kd, npix) = (g.kdim(), g.npix());
-    let shifted = g.stride == 1 && g.k > 1;
-    let one = |bufs: &mut (Vec<T>, Vec<T>), xb: &[T], ob: &mut [T], par: Parallelism| {
-        if g.is_pointwise() {
-            matmul(
-                g.co,
-                npix,
-                kd,
-                ob,
-                false,
-                View::rm(w, kd),
-                View::rm(xb, npix),
-                par,
-            );
-        } else if shifted {
-            fwd_shifted(g, xb, w, ob, &mut bufs.0, &mut bufs.1, par);
+    per_group(g, x, g.in_img(), &mut out, g.out_img(), |xg, og, par| {
+        let gi = xg.len() / g.in_img();
+        let gn = gi * npix;
+        let lhs = View::rm(w, kd);
+        if gi == 1 && g.is_pointwise() {
+            matmul(g.co, npix, kd, og, false, lhs, View::rm(xg, npix), par);
+            return;
+        }
+        let mut col = Scratch::take(kd * gn);
+        for (i, xb) in xg.chunks_exact(g.in_img()).enumerate() {
+            im2col(g, xb, &mut col, gn, i * npix);
+        }
+        if gi == 1 {
+            matmul(g.co, npix, kd, og, false, lhs, View::rm(&col, npix), par);
         } else {
-            let col = &mut bufs.0;
-            col.resize(kd * npix, T::from_f64(0.0));
-            im2col(g, xb, col);
-            matmul(
-                g.co,
-                npix,
-                kd,
-                ob,
-                false,
-                View::rm(w, kd),
-                View::rm(col, npix),
-                par,
-            );
+            let mut y = Scratch::take(g.co * gn);
+            matmul(g.co, gn, kd, &mut y, false, lhs, View::rm(&col, gn), par);
+            scatter_rows(&y, g.co, npix, og);
         }
-    };
-    if parallel_batch(g.b) {
-        out.par_chunks_mut(g.out_img())
-            .zip(x.par_chunks(g.in_img()))
-            .for_each_init(
-                || (Vec::new(), Vec::new()),
-                |bufs, (ob, xb)| one(bufs, xb, ob, Parallelism::None),
-            );
-    } else {
-        let mut bufs = (Vec::new(), Vec::new());
-        for (ob, xb) in out.chunks_mut(g.out_img()).zip(x.chunks(g.in_img())) {
-            one(&mut bufs, xb, ob, outer_parallelism());
-        }
-    }
+    });
     out
 }
 
-/// Backward-input: `dx[b] = col2im(Wᵀ (CiKK × Co) · dout[b])`.
-pub(crate) fn bwd_input<T: WithDType>(g: &CylConvGeom, dout: &[T], w: &[T]) -> Vec<T> {
+/// Backward-input: `dx[b] = col2im(Wᵀ (CiKK × Co) · dout[b])`, several images per GEMM.
+pub(crate) fn bwd_input<T: Pooled>(g: &CylConvGeom, dout: &[T], w: &[T]) -> Vec<T> {
     let mut dx = vec![T::from_f64(0.0); g.b * g.in_img()];
     let (kd, npix) = (g.kdim(), g.npix());
-    let one = |dcol: &mut Vec<T>, gb: &[T], dxb: &mut [T], par: Parallelism| {
-        if g.is_pointwise() {
-            matmul(
-                kd,
-                npix,
-                g.co,
-                dxb,
-                false,
-                View::rm_t(w, kd),
-                View::rm(gb, npix),
-                par,
-            );
+    per_group(g, dout, g.out_img(), &mut dx, g.in_img(), |dg, xg, par| {
+        let gi = dg.len() / g.out_img();
+        let gn = gi * npix;
+        let lhs = View::rm_t(w, kd);
+        let mut gathered;
+        let rhs: &[T] = if gi == 1 {
+            dg
         } else {
-            dcol.resize(kd * npix, T::from_f64(0.0));
-            matmul(
-                kd,
-                npix,
-                g.co,
-                dcol,
-                false,
-                View::rm_t(w, kd),
-                View::rm(gb, npix),
-                par,
-            );
-            col2im_add(g, dcol, dxb);
+            gathered = Scratch::take(g.co * gn);
+            gather_rows(dg, g.co, npix, &mut gathered);
+            &gathered
+        };
+        if g.is_pointwise() {
+            if gi == 1 {
+                matmul(kd, npix, g.co, xg, false, lhs, View::rm(rhs, npix), par);
+            } else {
+                let mut d = Scratch::take(kd * gn);
+                matmul(kd, gn, g.co, &mut d, false, lhs, View::rm(rhs, gn), par);
+                scatter_rows(&d, kd, npix, xg);
+            }
+            return;
         }
-    };
-    if parallel_batch(g.b) {
-        dx.par_chunks_mut(g.in_img())
-            .zip(dout.par_chunks(g.out_img()))
-            .for_each_init(Vec::new, |dcol, (dxb, gb)| {
-                one(dcol, gb, dxb, Parallelism::None)
-            });
-    } else {
-        let mut dcol = Vec::new();
-        for (dxb, gb) in dx.chunks_mut(g.in_img()).zip(dout.chunks(g.out_img())) {
-            one(&mut dcol, gb, dxb, outer_parallelism());
+        let mut dcol = Scratch::take(kd * gn);
+        matmul(kd, gn, g.co, &mut dcol, false, lhs, View::rm(rhs, gn), par);
+        for (i, dxb) in xg.chunks_exact_mut(g.in_img()).enumerate() {
+            col2im(g, &dcol, gn, i * npix, dxb);
         }
-    }
+    });
     dx
 }
 
-/// Backward-weight: `dW = Σ_b dout[b] (Co × HWo) · im2col(x[b])ᵀ`.
-pub(crate) fn bwd_weight<T: WithDType>(g: &CylConvGeom, x: &[T], dout: &[T]) -> Vec<T> {
+/// Backward-weight: `dW = Σ_b dout[b] (Co × HWo) · im2col(x[b])ᵀ`, several images per GEMM.
+pub(crate) fn bwd_weight<T: Pooled>(g: &CylConvGeom, x: &[T], dout: &[T]) -> Vec<T> {
     let (kd, npix) = (g.kdim(), g.npix());
     let wlen = g.co * kd;
+    let gs = group_size(g);
     let run = |images: std::ops::Range<usize>, par: Parallelism| {
         let mut dw = vec![T::from_f64(0.0); wlen];
-        let mut col = Vec::new();
-        for (i, bi) in images.enumerate() {
-            let xb = &x[bi * g.in_img()..(bi + 1) * g.in_img()];
-            let gb = &dout[bi * g.out_img()..(bi + 1) * g.out_img()];
-            let rhs: &[T] = if g.is_pointwise() {
-                xb
+        let mut first = true;
+        let mut b0 = images.start;
+        while b0 < images.end {
+            let gi = gs.min(images.end - b0);
+            let gn = gi * npix;
+            let xg = &x[b0 * g.in_img()..(b0 + gi) * g.in_img()];
+            let dg = &dout[b0 * g.out_img()..(b0 + gi) * g.out_img()];
+            let (mut col, mut gathered);
+            let rhs: &[T] = if gi == 1 && g.is_pointwise() {
+                xg
             } else {
-                col.resize(kd * npix, T::from_f64(0.0));
-                im2col(g, xb, &mut col);
+                col = Scratch::take(kd * gn);
+                for (i, xb) in xg.chunks_exact(g.in_img()).enumerate() {
+                    im2col(g, xb, &mut col, gn, i * npix);
+                }
                 &col
             };
-            matmul(
-                g.co,
-                kd,
-                npix,
-                &mut dw,
-                i > 0,
-                View::rm(gb, npix),
-                View::rm_t(rhs, npix),
-                par,
-            );
+            let lhs: &[T] = if gi == 1 {
+                dg
+            } else {
+                gathered = Scratch::take(g.co * gn);
+                gather_rows(dg, g.co, npix, &mut gathered);
+                &gathered
+            };
+            let (l, r) = (View::rm(lhs, gn), View::rm_t(rhs, gn));
+            matmul(g.co, kd, gn, &mut dw, !first, l, r, par);
+            first = false;
+            b0 += gi;
         }
         dw
     };
-    if parallel_batch(g.b) {
-        let nt = rayon::current_num_threads().min(g.b);
+    if g.b > gs && rayon::current_num_threads() > 1 {
+        let nt = rayon::current_num_threads().min(g.b.div_ceil(gs));
         let per = g.b.div_ceil(nt);
         let parts: Vec<Vec<T>> = (0..nt)
             .into_par_iter()
@@ -475,6 +490,7 @@ pub(crate) use dispatch2;
 struct CylConv {
     stride: usize,
     pad: usize,
+    algo: ConvAlgo,
 }
 
 impl CustomOp2 for CylConv {
@@ -490,7 +506,15 @@ impl CustomOp2 for CylConv {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let g = CylConvGeom::new(l1.dims(), l2.dims(), self.stride, self.pad)?;
-        let out = dispatch2!(self.name(), s1, l1, s2, l2, |x, w| fwd(&g, x, w));
+        let out = match (s1, s2) {
+            (CpuStorage::F32(_), CpuStorage::F32(_))
+                if self.algo.direct(&g, DIRECT_FWD_MIN_PIXELS) =>
+            {
+                let n = self.name();
+                CpuStorage::F32(direct::fwd(&g, slice(s1, l1, n)?, slice(s2, l2, n)?))
+            }
+            _ => dispatch2!(self.name(), s1, l1, s2, l2, |x, w| fwd(&g, x, w)),
+        };
         Ok((out, g.out_shape()))
     }
 
@@ -509,7 +533,7 @@ impl CustomOp2 for CylConv {
             None
         };
         let dw = if w.track_op() {
-            Some(x.apply_op2_no_bwd(&grad, &CylConvBwdWeight { g })?)
+            Some(x.apply_op2_no_bwd(&grad, &CylConvBwdWeight { g, algo: self.algo })?)
         } else {
             None
         };
@@ -552,6 +576,7 @@ impl CustomOp2 for CylConvBwdInput {
 /// `(x, dout) -> dw`.
 struct CylConvBwdWeight {
     g: CylConvGeom,
+    algo: ConvAlgo,
 }
 
 impl CustomOp2 for CylConvBwdWeight {
@@ -575,7 +600,15 @@ impl CustomOp2 for CylConvBwdWeight {
                 l2.shape()
             )
         }
-        let out = dispatch2!(self.name(), s1, l1, s2, l2, |x, d| bwd_weight(g, x, d));
+        let out = match (s1, s2) {
+            (CpuStorage::F32(_), CpuStorage::F32(_))
+                if self.algo.direct(g, DIRECT_BWDW_MIN_PIXELS) =>
+            {
+                let n = self.name();
+                CpuStorage::F32(direct::bwd_weight(g, slice(s1, l1, n)?, slice(s2, l2, n)?))
+            }
+            _ => dispatch2!(self.name(), s1, l1, s2, l2, |x, d| bwd_weight(g, x, d)),
+        };
         Ok((out, Shape::from((g.co, g.ci, g.k, g.k))))
     }
 }
@@ -584,9 +617,20 @@ impl CustomOp2 for CylConvBwdWeight {
 /// padding `pad` along the width, zero padding `pad` along the height, stride `stride`,
 /// no bias. f32 or f64, CPU. Differentiable in both arguments.
 pub fn cyl_conv2d(x: &Tensor, weight: &Tensor, stride: usize, pad: usize) -> Result<Tensor> {
+    cyl_conv2d_with(x, weight, stride, pad, ConvAlgo::Auto)
+}
+
+/// [`cyl_conv2d`] with a chosen implementation (for tests and benchmarks).
+pub fn cyl_conv2d_with(
+    x: &Tensor,
+    weight: &Tensor,
+    stride: usize,
+    pad: usize,
+    algo: ConvAlgo,
+) -> Result<Tensor> {
     CylConvGeom::new(x.dims(), weight.dims(), stride, pad)?;
     x.contiguous()?
-        .apply_op2(&weight.contiguous()?, CylConv { stride, pad })
+        .apply_op2(&weight.contiguous()?, CylConv { stride, pad, algo })
 }
 
 /// Backward-input of [`cyl_conv2d`] alone (for benchmarks and tests): `dx` for `dout`.
@@ -609,8 +653,9 @@ pub fn cyl_conv2d_bwd_weight(
     weight_dims: &[usize],
     stride: usize,
     pad: usize,
+    algo: ConvAlgo,
 ) -> Result<Tensor> {
     let g = CylConvGeom::new(x.dims(), weight_dims, stride, pad)?;
     x.contiguous()?
-        .apply_op2_no_bwd(&dout.contiguous()?, &CylConvBwdWeight { g })
+        .apply_op2_no_bwd(&dout.contiguous()?, &CylConvBwdWeight { g, algo })
 }

@@ -2,11 +2,15 @@
 
 mod bn;
 mod conv;
+mod direct;
 mod eltwise;
 mod gemm_util;
+mod scratch;
 mod tconv;
 
 pub use bn::{batch_norm_eval, batch_norm_train};
-pub use conv::{cyl_conv2d, cyl_conv2d_bwd_input, cyl_conv2d_bwd_weight, CylConvGeom};
+pub use conv::{
+    cyl_conv2d, cyl_conv2d_bwd_input, cyl_conv2d_bwd_weight, cyl_conv2d_with, ConvAlgo, CylConvGeom,
+};
 pub use eltwise::add_relu_fused;
 pub use tconv::{conv_transpose_k_eq_s, TConvGeom};

@@ -1,0 +1,364 @@
+//! Direct (implicit-GEMM) cylindrical convolution for f32 on AVX-512: no im2col matrix.
+//!
+//! The padded image is split into `s²` stride phases, `ph[ci][a][b][i][j] =
+//! xpad[i·s + a][j·s + b]`, so that for every kernel tap `(ci, kh, kw)` the inputs of
+//! consecutive outputs on the "flat" grid `n = oh·Wq + ow` are consecutive elements,
+//! `ph[base(ci, kh mod s, kw mod s) + (kh / s)·Wq + kw / s + n]`. A register-blocked
+//! micro-kernel (64 outputs × 6 output channels, 24 accumulators) runs the whole
+//! reduction over `Ci·k²` taps with one contiguous load per 16 outputs and a broadcast
+//! weight per channel; the columns `ow ≥ Wo` of the flat grid are computed and dropped.
+//!
+//! Backward-weight uses the same layout: `dW[co][tap] = Σ_n dout_flat[co][n] ·
+//! ph[off(tap) + n]`, a micro-kernel of 6 output channels × 4 taps reducing over `n`.
+
+use super::conv::CylConvGeom;
+use super::scratch::Scratch;
+use rayon::prelude::*;
+
+/// Outputs per micro-kernel tile (four 16-lane vectors).
+const NT: usize = 64;
+/// Output channels per micro-kernel tile.
+const CT: usize = 6;
+
+/// True when this CPU can run the direct kernels.
+pub(crate) fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Layout of the phase-split padded image of one image.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Flat {
+    s: usize,
+    hq: usize,
+    wq: usize,
+    /// `n` rounded up to whole tiles.
+    npad: usize,
+    /// Elements of the phase buffer including the read-ahead slack.
+    len: usize,
+}
+
+impl Flat {
+    pub(crate) fn new(g: &CylConvGeom) -> Self {
+        let s = g.stride;
+        let hq = (g.h + 2 * g.pad).div_ceil(s);
+        let wq = (g.w + 2 * g.pad).div_ceil(s);
+        let n = g.ho * wq;
+        let npad = n.div_ceil(NT) * NT;
+        let reach = (g.k / s) * wq + g.k / s;
+        let len = g.ci * s * s * hq * wq + (npad - n) + reach + NT;
+        Self {
+            s,
+            hq,
+            wq,
+            npad,
+            len,
+        }
+    }
+    fn plane(&self) -> usize {
+        self.hq * self.wq
+    }
+    /// Offsets of every tap `(ci, kh, kw)` (in that order) into the phase buffer.
+    fn offsets(&self, g: &CylConvGeom) -> Vec<usize> {
+        let (s, k) = (self.s, g.k);
+        let mut v = Vec::with_capacity(g.kdim());
+        for ci in 0..g.ci {
+            for kh in 0..k {
+                for kw in 0..k {
+                    let phase = (ci * s + kh % s) * s + kw % s;
+                    v.push(phase * self.plane() + (kh / s) * self.wq + kw / s);
+                }
+            }
+        }
+        v
+    }
+}
+
+/// Fills `ph` (all of it: phases no tap reads, padding rows and slack are zeros) with the
+/// phase split of one image `x`.
+fn split(g: &CylConvGeom, f: &Flat, x: &[f32], ph: &mut [f32]) {
+    let (p, s, w) = (g.pad, f.s, g.w);
+    let wpad = w + 2 * p;
+    let used = s.min(g.k); // phases 0..used along each axis are read by some tap
+    let mut row = vec![0f32; f.wq * s];
+    ph.fill(0.0);
+    for ci in 0..g.ci {
+        let xc = &x[ci * g.h * w..(ci + 1) * g.h * w];
+        for (ih, src) in xc.chunks_exact(w).enumerate() {
+            let r = ih + p;
+            let (i, a) = (r / s, r % s);
+            if a >= used {
+                continue;
+            }
+            let at = |b: usize| ((ci * s + a) * s + b) * f.plane() + i * f.wq;
+            if s == 1 {
+                let d = &mut ph[at(0)..at(0) + wpad];
+                d[..p].copy_from_slice(&src[w - p..]);
+                d[p..p + w].copy_from_slice(src);
+                d[p + w..].copy_from_slice(&src[..p]);
+                continue;
+            }
+            row[..p].copy_from_slice(&src[w - p..]);
+            row[p..p + w].copy_from_slice(src);
+            row[p + w..wpad].copy_from_slice(&src[..p]);
+            if s == 2 && used == 2 {
+                let (e, o) = (at(0), at(1));
+                let (lo, hi) = ph.split_at_mut(o);
+                for ((de, dod), pair) in lo[e..e + f.wq]
+                    .iter_mut()
+                    .zip(&mut hi[..f.wq])
+                    .zip(row.chunks_exact(2))
+                {
+                    *de = pair[0];
+                    *dod = pair[1];
+                }
+                continue;
+            }
+            for b in 0..used {
+                let d = at(b);
+                for (o, v) in ph[d..d + f.wq].iter_mut().zip(row[b..].iter().step_by(s)) {
+                    *o = *v;
+                }
+            }
+        }
+    }
+}
+
+/// Weights `(Co, Ci·k²)` packed per tile of [`CT`] channels: `[tile][tap][CT]`, zero-padded.
+fn pack_weights(co: usize, kd: usize, w: &[f32]) -> Vec<f32> {
+    let tiles = co.div_ceil(CT);
+    let mut out = vec![0f32; tiles * kd * CT];
+    for c in 0..co {
+        let (t, j) = (c / CT, c % CT);
+        for (tap, &v) in w[c * kd..(c + 1) * kd].iter().enumerate() {
+            out[(t * kd + tap) * CT + j] = v;
+        }
+    }
+    out
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::CT;
+    use std::arch::x86_64::*;
+
+    /// `out[j][0..64] = Σ_t w[t][j] · x[offs[t] .. +64]` for `j < CT` (row stride `ldo`).
+    ///
+    /// # Safety
+    /// AVX-512F must be available; `x[offs[t] + 63]` must be in bounds for every `t`,
+    /// `w` must hold `offs.len() · CT` values and `out` `(CT - 1) · ldo + 64`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn fwd_tile(
+        x: *const f32,
+        offs: &[usize],
+        w: *const f32,
+        out: *mut f32,
+        ldo: usize,
+    ) {
+        // SAFETY: the caller upholds this function's contract (see above).
+        unsafe {
+            let z = _mm512_setzero_ps();
+            let mut acc = [[z; 4]; CT];
+            for (t, &o) in offs.iter().enumerate() {
+                let p = x.add(o);
+                let xv = [
+                    _mm512_loadu_ps(p),
+                    _mm512_loadu_ps(p.add(16)),
+                    _mm512_loadu_ps(p.add(32)),
+                    _mm512_loadu_ps(p.add(48)),
+                ];
+                let wp = w.add(t * CT);
+                for (j, a) in acc.iter_mut().enumerate() {
+                    let b = _mm512_set1_ps(*wp.add(j));
+                    for (v, x) in a.iter_mut().zip(xv) {
+                        *v = _mm512_fmadd_ps(x, b, *v);
+                    }
+                }
+            }
+            for (j, a) in acc.iter().enumerate() {
+                for (v, x) in a.iter().enumerate() {
+                    _mm512_storeu_ps(out.add(j * ldo + 16 * v), *x);
+                }
+            }
+        }
+    }
+
+    /// `acc[j][i] += Σ_n d[j·ldd + n] · x[offs[i] + n]` over `n < len` (a multiple of 16)
+    /// for `j < CT`, `i < 4`.
+    ///
+    /// # Safety
+    /// AVX-512F must be available; all reads must be in bounds.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn bwdw_tile(
+        d: *const f32,
+        ldd: usize,
+        x: *const f32,
+        offs: [usize; 4],
+        len: usize,
+        acc: &mut [[f32; 4]; CT],
+    ) {
+        // SAFETY: the caller upholds this function's contract (see above).
+        unsafe {
+            let z = _mm512_setzero_ps();
+            let mut a = [[z; 4]; CT];
+            let mut n = 0;
+            while n < len {
+                let xv = [
+                    _mm512_loadu_ps(x.add(offs[0] + n)),
+                    _mm512_loadu_ps(x.add(offs[1] + n)),
+                    _mm512_loadu_ps(x.add(offs[2] + n)),
+                    _mm512_loadu_ps(x.add(offs[3] + n)),
+                ];
+                for (j, aj) in a.iter_mut().enumerate() {
+                    let dv = _mm512_loadu_ps(d.add(j * ldd + n));
+                    for (v, x) in aj.iter_mut().zip(xv) {
+                        *v = _mm512_fmadd_ps(x, dv, *v);
+                    }
+                }
+                n += 16;
+            }
+            for (j, aj) in a.iter().enumerate() {
+                for (i, v) in aj.iter().enumerate() {
+                    acc[j][i] += _mm512_reduce_add_ps(*v);
+                }
+            }
+        }
+    }
+}
+
+/// Forward of one image into `out` (`Co × Ho·Wo`).
+fn fwd_image(g: &CylConvGeom, f: &Flat, offs: &[usize], wpk: &[f32], x: &[f32], out: &mut [f32]) {
+    let kd = g.kdim();
+    let mut ph = Scratch::<f32>::take(f.len);
+    split(g, f, x, &mut ph);
+    let tiles = g.co.div_ceil(CT);
+    let mut y = Scratch::<f32>::take(tiles * CT * f.npad);
+    for t in 0..tiles {
+        let wt = &wpk[t * kd * CT..(t + 1) * kd * CT];
+        for n0 in (0..f.npad).step_by(NT) {
+            // SAFETY: `available()` was checked by the caller; `ph` holds
+            // `max(offs) + npad + NT` elements (see `Flat::len`), `wt` holds `kd · CT`,
+            // and `y` holds `tiles · CT · npad` with `n0 + NT <= npad`.
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                avx512::fwd_tile(
+                    ph.as_ptr().add(n0),
+                    offs,
+                    wt.as_ptr(),
+                    y.as_mut_ptr().add(t * CT * f.npad + n0),
+                    f.npad,
+                );
+            }
+        }
+    }
+    let npix = g.npix();
+    for c in 0..g.co {
+        let src = &y[c * f.npad..];
+        let dst = &mut out[c * npix..(c + 1) * npix];
+        for (oh, d) in dst.chunks_exact_mut(g.wo).enumerate() {
+            d.copy_from_slice(&src[oh * f.wq..oh * f.wq + g.wo]);
+        }
+    }
+}
+
+/// Forward of a batch (f32, AVX-512): images in parallel.
+pub(crate) fn fwd(g: &CylConvGeom, x: &[f32], w: &[f32]) -> Vec<f32> {
+    let f = Flat::new(g);
+    let offs = f.offsets(g);
+    let wpk = pack_weights(g.co, g.kdim(), w);
+    let (ni, no) = (g.ci * g.h * g.w, g.co * g.npix());
+    let mut out = vec![0f32; g.b * no];
+    out.par_chunks_mut(no)
+        .zip(x.par_chunks(ni))
+        .for_each(|(o, xb)| fwd_image(g, &f, &offs, &wpk, xb, o));
+    out
+}
+
+/// Backward-weight of a batch (f32, AVX-512): `dW = Σ_b dout_flat[b] · ph[b]ᵀ`.
+pub(crate) fn bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
+    let f = Flat::new(g);
+    let offs = f.offsets(g);
+    let kd = g.kdim();
+    let (ni, no, npix) = (g.ci * g.h * g.w, g.co * g.npix(), g.npix());
+    let tiles = g.co.div_ceil(CT);
+    let taps4 = kd.div_ceil(4);
+    let one = |xb: &[f32], db: &[f32], dw: &mut [f64]| {
+        let mut ph = Scratch::<f32>::take(f.len);
+        split(g, &f, xb, &mut ph);
+        // dout on the flat grid, zero in the dropped columns and the tile padding, and
+        // CT-padded in channels
+        let mut d = Scratch::<f32>::zeroed(tiles * CT * f.npad);
+        for c in 0..g.co {
+            let src = &db[c * npix..(c + 1) * npix];
+            for (oh, row) in src.chunks_exact(g.wo).enumerate() {
+                let o = c * f.npad + oh * f.wq;
+                d[o..o + g.wo].copy_from_slice(row);
+            }
+        }
+        let last = *offs.last().unwrap_or(&0);
+        for t in 0..tiles {
+            for q in 0..taps4 {
+                let mut o4 = [last; 4];
+                for (i, o) in o4.iter_mut().enumerate() {
+                    if let Some(&v) = offs.get(q * 4 + i) {
+                        *o = v;
+                    }
+                }
+                let mut acc = [[0f32; 4]; CT];
+                // SAFETY: `available()` was checked by the caller; the reads
+                // `ph[o4[i] + n]` for `n < npad` stay inside `Flat::len`, and
+                // `d[(t·CT + j)·npad + n]` inside `tiles · CT · npad`.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    avx512::bwdw_tile(
+                        d.as_ptr().add(t * CT * f.npad),
+                        f.npad,
+                        ph.as_ptr(),
+                        o4,
+                        f.npad,
+                        &mut acc,
+                    );
+                }
+                for (j, a) in acc.iter().enumerate() {
+                    let c = t * CT + j;
+                    if c >= g.co {
+                        break;
+                    }
+                    for (i, &v) in a.iter().enumerate() {
+                        let tap = q * 4 + i;
+                        if tap < kd {
+                            dw[c * kd + tap] += f64::from(v);
+                        }
+                    }
+                }
+            }
+        }
+    };
+    let nt = rayon::current_num_threads().clamp(1, g.b.max(1));
+    let per = g.b.div_ceil(nt);
+    let parts: Vec<Vec<f64>> = (0..nt)
+        .into_par_iter()
+        .map(|t| {
+            let mut dw = vec![0f64; g.co * kd];
+            for bi in t * per..((t + 1) * per).min(g.b) {
+                one(
+                    &x[bi * ni..(bi + 1) * ni],
+                    &dout[bi * no..(bi + 1) * no],
+                    &mut dw,
+                );
+            }
+            dw
+        })
+        .collect();
+    let mut dw = vec![0f32; g.co * kd];
+    for (i, o) in dw.iter_mut().enumerate() {
+        *o = parts.iter().map(|p| p[i]).sum::<f64>() as f32;
+    }
+    dw
+}
