@@ -11,6 +11,11 @@
 //! D/prepared/K/S/summary.json          what was found, written and skipped
 //! ```
 //!
+//! LiDAR (`S = lidar`, MulRan `Ouster/`) gets the same tuples and evaluation sets from its
+//! own readings (matched to the poses independently of the radar ones; empty scans skipped
+//! with a warning, truncated ones an error naming the file) and no derived image: the
+//! clouds are read, ground-filtered and quantised when a batch is loaded (`train_lidar`).
+//!
 //! Sequences with test regions (Sejong and RobotCar published, others from the config)
 //! contribute their outside part to the training tuples and their inside part to the
 //! evaluation sets; sequences without regions (KAIST, Riverside) are evaluated whole.

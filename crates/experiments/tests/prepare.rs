@@ -281,3 +281,107 @@ fn robotcar_prepare_pads_short_scans_and_splits_by_published_regions() {
         "{err}"
     );
 }
+
+/// Ouster scans (LiDAR only) of a MulRan sequence: `scans` scans 0.5 s apart along +x from
+/// `x0`, `step` metres apart, each a small cloud; poses at 10 Hz as in `write_mulran`.
+fn write_ouster(dir: &Path, x0: f64, y0: f64, step: f64, scans: usize) {
+    std::fs::create_dir_all(dir.join("Ouster")).unwrap();
+    let t0: i64 = 1_566_000_000_000_000_000;
+    let mut poses = String::new();
+    for i in 0..scans * 5 {
+        let t = t0 + i as i64 * 100_000_000;
+        let x = x0 + step * i as f64 / 5.0;
+        poses += &format!("{t},1,0,0,{x:.4},0,1,0,{y0:.4},0,0,1,0\n");
+    }
+    std::fs::write(dir.join("global_pose.csv"), poses).unwrap();
+    for k in 0..scans {
+        let t = t0 + k as i64 * 500_000_000;
+        let bytes: Vec<u8> = [[5.0f32, 1.0, 0.5, 9.0], [3.0, -2.0, 1.5, 7.0]]
+            .iter()
+            .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
+            .collect();
+        std::fs::write(dir.join(format!("Ouster/{t}.bin")), bytes).unwrap();
+    }
+}
+
+#[test]
+fn mulran_prepare_lidar_writes_tuples_and_eval_sets() {
+    let root = tempfile::tempdir().unwrap();
+    let root = root.path();
+    // Sejong: 48 LiDAR scans 25 m apart from c − 810: x − c = −810 + 25 k, inside the 500 m
+    // circle for k = 13..=47.
+    for (name, dy) in [("Sejong01", 0.0), ("Sejong02", 1.0)] {
+        write_ouster(
+            &root.join(name),
+            SEJONG_C.0 - 810.0,
+            SEJONG_C.1 + dy,
+            25.0,
+            48,
+        );
+    }
+    // A broken (empty) scan is skipped with a warning, as MulRan has some.
+    let t_empty = 1_566_000_000_000_000_000i64 + 3 * 500_000_000 + 250_000_000;
+    std::fs::write(root.join(format!("Sejong01/Ouster/{t_empty}.bin")), b"").unwrap();
+    write_ouster(&root.join("Riverside01"), 355_000.0, 4_030_000.0, 4.0, 5);
+    write_ouster(&root.join("Riverside02"), 355_000.0, 4_030_002.0, 4.0, 5);
+
+    let summary = prepare(
+        root,
+        DatasetKind::Mulran,
+        &PrepareConfig::default(),
+        Some(&[Sensor::Lidar]),
+    )
+    .unwrap();
+    let sejong = summary
+        .sequences
+        .iter()
+        .find(|s| s.name == "Sejong01" && s.sensor == Sensor::Lidar)
+        .unwrap();
+    assert_eq!(sejong.counts.empty, 1);
+    assert_eq!(sejong.counts.kept, 48);
+    assert_eq!((sejong.train_readings, sejong.test_readings), (13, 35));
+    assert_eq!(
+        sejong.images_written, 0,
+        "no image is derived from LiDAR scans"
+    );
+    // Nothing written for radar.
+    assert!(!prepared_dir_exists(root, Sensor::Radar));
+
+    let tuples = TrainingTuples::load(
+        &train_tuples_path(root, DatasetKind::Mulran, Sensor::Lidar),
+        &TupleConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(tuples.len(), 26);
+    assert!(tuples
+        .readings
+        .iter()
+        .all(|r| r.sensor == Sensor::Lidar && r.path.extension().is_some_and(|e| e == "bin")));
+    let sets = load_eval_sets(
+        root,
+        DatasetKind::Mulran,
+        Sensor::Lidar,
+        &EvalSetConfig::default(),
+    )
+    .unwrap();
+    let names: Vec<&str> = sets.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["riverside", "sejong"]);
+    assert_eq!((sets[1].map.len(), sets[1].query.len()), (35, 35));
+    assert_eq!((sets[0].map.len(), sets[0].query.len()), (5, 5));
+
+    // A truncated scan (not a multiple of 16 bytes) is named in the error.
+    let bad = root.join("Riverside02/Ouster/1566000000250000000.bin");
+    std::fs::write(&bad, [0u8; 20]).unwrap();
+    let err = prepare(
+        root,
+        DatasetKind::Mulran,
+        &PrepareConfig::default(),
+        Some(&[Sensor::Lidar]),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("1566000000250000000.bin"), "{err}");
+}
+
+fn prepared_dir_exists(root: &Path, sensor: Sensor) -> bool {
+    radarloc_experiments::prepare::prepared_dir(root, DatasetKind::Mulran, sensor).exists()
+}
