@@ -44,7 +44,7 @@ fn load(b: usize) -> Result<Vec<[i32; 4]>> {
 fn spconv_figures() -> Result<HashMap<String, f64>> {
     let md = std::fs::read_to_string(peers_dir().join("spconv-cpu.md"))?;
     let mut out = HashMap::new();
-    let ms = |s: &str| -> Option<f64> { s.trim().split_whitespace().next()?.parse().ok() };
+    let ms = |s: &str| -> Option<f64> { s.split_whitespace().next()?.parse().ok() };
     for line in md.lines() {
         let cells: Vec<&str> = line
             .trim()

@@ -179,7 +179,7 @@ impl Trunk {
         let l = PLANES.len();
         let mut fmaps = Vec::new();
         for (ndx, (conv, bn, blk)) in self.convs.iter().enumerate() {
-            x = bn.forward_t(&conv.forward(&x, st)?, train)?.relu()?;
+            x = bn.forward_relu_t(&conv.forward(&x, st)?, train)?;
             let out = blk
                 .bn1
                 .forward_t(&blk.conv1.forward(&x, st)?, train)?
@@ -189,7 +189,7 @@ impl Trunk {
                 Some((c, b)) => b.forward_t(&c.forward(&x, st)?, train)?,
                 None => x.clone(),
             };
-            x = out.add(&idt)?.relu()?;
+            x = out.add_relu(&idt)?;
             if l - 1 - TOP_DOWN <= ndx && ndx < l - 1 {
                 fmaps.push(x.clone());
             }

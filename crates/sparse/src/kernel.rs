@@ -73,6 +73,30 @@ fn matmul(
     }
 }
 
+/// Appends rows `idx` of the row-major matrix `src` (`c` columns) to `dst`.
+#[inline]
+fn gather(dst: &mut Vec<f32>, src: &[f32], c: usize, idx: &[u32]) {
+    dst.clear();
+    dst.resize(idx.len() * c, 0.0);
+    if c % 16 == 0 {
+        // fixed-size chunk copies inline to vector moves (no memcpy call per row)
+        for (d, &i) in dst.chunks_exact_mut(c).zip(idx) {
+            let i = i as usize;
+            let s = &src[i * c..(i + 1) * c];
+            for (dd, ss) in d.chunks_exact_mut(16).zip(s.chunks_exact(16)) {
+                let ss: &[f32; 16] = ss.try_into().unwrap_or(&[0.0; 16]);
+                let dd: &mut [f32; 16] = dd.try_into().unwrap_or_else(|_| unreachable!());
+                *dd = *ss;
+            }
+        }
+    } else {
+        for (d, &i) in dst.chunks_exact_mut(c).zip(idx) {
+            let i = i as usize;
+            d.copy_from_slice(&src[i * c..(i + 1) * c]);
+        }
+    }
+}
+
 /// Output rows per task: enough tasks for load balance, blocks small enough to stay in cache.
 fn block_rows(n_out: usize, cout: usize) -> usize {
     let threads = rayon::current_num_threads().max(1);
@@ -131,12 +155,7 @@ pub(crate) fn conv_rules(
                     continue;
                 }
                 let (ins, outs) = (&rb.inp[r.clone()], &rb.out[r]);
-                ga.clear();
-                ga.reserve(n * cin);
-                for &i in ins {
-                    let i = i as usize;
-                    ga.extend_from_slice(&x[i * cin..(i + 1) * cin]);
-                }
+                gather(ga, x, cin, ins);
                 gc.resize(n * cout, 0.0);
                 matmul(
                     n,
@@ -199,43 +218,53 @@ pub(crate) fn conv_weight_grad(
     }
     let partials: Vec<(usize, Vec<f32>)> = tasks
         .par_iter()
-        .map(|&(k, a, b)| {
-            let mut part = vec![0f32; wk];
-            let n = b - a;
-            if rb.identity == Some(k) {
-                matmul(
-                    cin,
-                    cout,
-                    n,
-                    &mut part,
-                    cout,
-                    false,
-                    &x[a * cin..b * cin],
-                    1,
-                    cin,
-                    &dy[a * cout..b * cout],
-                    cout,
-                    1,
-                );
-            } else {
-                let s = rb.starts[k];
-                let (ins, outs) = (&rb.inp[s + a..s + b], &rb.out[s + a..s + b]);
-                let mut ga = Vec::with_capacity(n * cin);
-                for &i in ins {
-                    let i = i as usize;
-                    ga.extend_from_slice(&x[i * cin..(i + 1) * cin]);
+        .map_init(
+            || (Vec::<f32>::new(), Vec::<f32>::new()),
+            |(ga, gd), &(k, a, b)| {
+                let mut part = vec![0f32; wk];
+                if rb.identity == Some(k) {
+                    matmul(
+                        cin,
+                        cout,
+                        b - a,
+                        &mut part,
+                        cout,
+                        false,
+                        &x[a * cin..b * cin],
+                        1,
+                        cin,
+                        &dy[a * cout..b * cout],
+                        cout,
+                        1,
+                    );
+                } else {
+                    // sub-chunks keep the gathered rows in cache
+                    let s = rb.starts[k];
+                    let mut lo = a;
+                    while lo < b {
+                        let hi = (lo + 256).min(b);
+                        gather(ga, x, cin, &rb.inp[s + lo..s + hi]);
+                        gather(gd, dy, cout, &rb.out[s + lo..s + hi]);
+                        matmul(
+                            cin,
+                            cout,
+                            hi - lo,
+                            &mut part,
+                            cout,
+                            lo > a,
+                            ga,
+                            1,
+                            cin,
+                            gd,
+                            cout,
+                            1,
+                        );
+                        lo = hi;
+                    }
                 }
-                let mut gd = Vec::with_capacity(n * cout);
-                for &o in outs {
-                    let o = o as usize;
-                    gd.extend_from_slice(&dy[o * cout..(o + 1) * cout]);
-                }
-                matmul(
-                    cin, cout, n, &mut part, cout, false, &ga, 1, cin, &gd, cout, 1,
-                );
-            }
-            (k, part)
-        })
+                (k, part)
+            },
+        )
         .collect();
     for (k, p) in partials {
         for (d, s) in dw[k * wk..(k + 1) * wk].iter_mut().zip(&p) {

@@ -14,7 +14,8 @@
 //!   Layers on the same coordinates, and forward and backward, share one map; a new set (a
 //!   new batch) rebuilds them, as in training.
 //! - [`SparseTensor`] = `Arc<CoordinateSet>` + candle features `(N, C)`;
-//!   [`SparseTensor::add`] / [`add`] (residual, same coordinates), [`relu`].
+//!   [`SparseTensor::add`] / [`add`] (residual, same coordinates), [`SparseTensor::add_relu`]
+//!   (fused), [`relu`].
 //! - Layers built from a [`candle_nn::VarBuilder`]:
 //!   - [`SparseConv3d::new`]`(cin, cout, kernel, stride, bias, vb)` + `forward(&x)`:
 //!     kernel 1 = 1×1×1, stride 1 = submanifold (output coordinates = input), stride > 1 =
@@ -28,7 +29,8 @@
 //!     input `stride · o + offset` (spconv's and MinkowskiEngine's convention for these
 //!     kernels). Weights: Kaiming normal (fan-in `K³ · C_in`), bias zero.
 //!   - [`SparseBatchNorm::new`]`(c, vb)` + `forward_t(&x, train)`: momentum 0.1, eps 1e-5;
-//!     `weight`, `bias`, buffers `running_mean`, `running_var` in the VarMap.
+//!     `weight`, `bias`, buffers `running_mean`, `running_var` in the VarMap;
+//!     `forward_relu_t` fuses the following ReLU.
 //! - Pooling per sample, all `(B, C)`: [`global_avg_pool`], [`global_max_pool`],
 //!   [`gem_pool`]`(x, p, eps)` (`p` a 1-element tensor); [`broadcast_mul`]`(x, (B, C))` for
 //!   ECA channel attention.
@@ -76,6 +78,7 @@
 //! until then the maps are built on the CPU and uploaded.
 
 mod coords;
+mod eltwise;
 mod error;
 mod hash;
 mod kernel;

@@ -2,11 +2,13 @@
 //! per-sample broadcast multiply.
 
 use crate::coords::CoordinateSet;
+use crate::eltwise::{channel_stats, with_f32, BatchNormOp};
 use crate::error::{Result, SparseError};
 use crate::ops::{sparse_conv, sparse_conv_transpose};
 use crate::tensor::SparseTensor;
+use candle_core::Var;
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
-use candle_nn::{BatchNorm, BatchNormConfig, Init, ModuleT, VarBuilder};
+use candle_nn::{Init, VarBuilder};
 use std::sync::Arc;
 
 fn check_kernel_stride(op: &'static str, kernel: usize, stride: usize) -> Result<()> {
@@ -223,23 +225,31 @@ impl SparseConvTranspose3d {
 
 /// Batch norm over the features of all voxels of the batch (MinkowskiEngine
 /// `MinkowskiBatchNorm` = `BatchNorm1d` on the feature matrix): momentum 0.1, eps 1e-5,
-/// affine. Parameters `weight`, `bias`; buffers `running_mean`, `running_var` (in the VarMap).
+/// affine. Parameters `weight`, `bias`; buffers `running_mean`, `running_var` (in the VarMap,
+/// updated in place in training mode with the unbiased batch variance, as PyTorch does).
+/// One fused custom op per call (optionally with the following ReLU), with its own backward.
 #[derive(Debug, Clone)]
 pub struct SparseBatchNorm {
-    bn: BatchNorm,
+    weight: Tensor,
+    bias: Tensor,
+    running_mean: Var,
+    running_var: Var,
+    eps: f32,
+    momentum: f32,
 }
 
 impl SparseBatchNorm {
     /// Batch norm over `c` channels.
     pub fn new(c: usize, vb: VarBuilder) -> Result<Self> {
-        let cfg = BatchNormConfig {
-            eps: 1e-5,
-            remove_mean: true,
-            affine: true,
-            momentum: 0.1,
-        };
+        let running_mean = vb.get_with_hints(c, "running_mean", Init::Const(0.0))?;
+        let running_var = vb.get_with_hints(c, "running_var", Init::Const(1.0))?;
         Ok(Self {
-            bn: candle_nn::batch_norm(c, cfg, vb)?,
+            weight: vb.get_with_hints(c, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(c, "bias", Init::Const(0.0))?,
+            running_mean: Var::from_tensor(&running_mean)?,
+            running_var: Var::from_tensor(&running_var)?,
+            eps: 1e-5,
+            momentum: 0.1,
         })
     }
 
@@ -247,17 +257,72 @@ impl SparseBatchNorm {
     /// running ones (needs at least 2 voxels: typed error otherwise); eval mode uses the
     /// running statistics (any number of voxels, empty included).
     pub fn forward_t(&self, x: &SparseTensor, train: bool) -> Result<SparseTensor> {
+        self.apply(x, train, false)
+    }
+
+    /// [`SparseBatchNorm::forward_t`] followed by ReLU, fused into one op.
+    pub fn forward_relu_t(&self, x: &SparseTensor, train: bool) -> Result<SparseTensor> {
+        self.apply(x, train, true)
+    }
+
+    fn apply(&self, x: &SparseTensor, train: bool, relu: bool) -> Result<SparseTensor> {
+        let c = self.weight.dim(0)?;
+        if x.channels() != c {
+            return Err(SparseError::Shape {
+                op: "SparseBatchNorm",
+                what: "input features",
+                got: x.feats().dims().to_vec(),
+                expected: format!("(N, {c})"),
+            });
+        }
         if x.is_empty() && !train {
             return Ok(x.clone());
         }
         if train && x.len() < 2 {
             return Err(SparseError::TooFewVoxels {
-                op: "SparseBatchNorm::forward_t (train)",
+                op: "SparseBatchNorm (train)",
                 needed: 2,
                 got: x.len(),
             });
         }
-        x.with_feats(self.bn.forward_t(x.feats(), train)?)
+        let (mean, var) = if train {
+            let (mean, var) = with_f32(x.feats(), |d| channel_stats(d, c))?;
+            let n = x.len() as f32;
+            let m = self.momentum;
+            let rm = self.running_mean.as_tensor().to_vec1::<f32>()?;
+            let rv = self.running_var.as_tensor().to_vec1::<f32>()?;
+            let rm: Vec<f32> = rm
+                .iter()
+                .zip(&mean)
+                .map(|(r, b)| (1.0 - m) * r + m * b)
+                .collect();
+            let rv: Vec<f32> = rv
+                .iter()
+                .zip(&var)
+                .map(|(r, b)| (1.0 - m) * r + m * b * n / (n - 1.0))
+                .collect();
+            let dev = x.feats().device();
+            self.running_mean.set(&Tensor::from_vec(rm, c, dev)?)?;
+            self.running_var.set(&Tensor::from_vec(rv, c, dev)?)?;
+            (mean, var)
+        } else {
+            (
+                self.running_mean.as_tensor().to_vec1::<f32>()?,
+                self.running_var.as_tensor().to_vec1::<f32>()?,
+            )
+        };
+        let op = BatchNormOp {
+            mean,
+            var,
+            eps: self.eps,
+            train,
+            relu,
+        };
+        let y = x
+            .feats()
+            .contiguous()?
+            .apply_op3(&self.weight, &self.bias, op)?;
+        x.with_feats(y)
     }
 }
 

@@ -1,6 +1,7 @@
 //! Sparse tensors: a shared coordinate set plus a candle feature matrix.
 
 use crate::coords::CoordinateSet;
+use crate::eltwise::{AddOp, ReluOp};
 use crate::error::{Result, SparseError};
 use candle_core::Tensor;
 use std::sync::Arc;
@@ -63,14 +64,35 @@ impl SparseTensor {
 
     /// Element-wise ReLU of the features.
     pub fn relu(&self) -> Result<Self> {
-        self.with_feats(self.feats.relu()?)
+        self.with_feats(self.feats.contiguous()?.apply_op1(ReluOp)?)
     }
 
     /// `self + other` (residual connection); both must live on the same coordinate set
     /// (the same `Arc`, or sets with identical rows).
     pub fn add(&self, other: &SparseTensor) -> Result<Self> {
+        self.add_impl(other, false)
+    }
+
+    /// `relu(self + other)` in one op (the end of a residual block).
+    pub fn add_relu(&self, other: &SparseTensor) -> Result<Self> {
+        self.add_impl(other, true)
+    }
+
+    fn add_impl(&self, other: &SparseTensor, relu: bool) -> Result<Self> {
         same_coords("add", self, other)?;
-        self.with_feats((&self.feats + &other.feats)?)
+        if self.feats.dims() != other.feats.dims() {
+            return Err(SparseError::Shape {
+                op: "add",
+                what: "right features",
+                got: other.feats.dims().to_vec(),
+                expected: format!("{:?}", self.feats.dims()),
+            });
+        }
+        let y = self
+            .feats
+            .contiguous()?
+            .apply_op2(&other.feats.contiguous()?, AddOp { relu })?;
+        self.with_feats(y)
     }
 }
 

@@ -159,3 +159,112 @@ fn pooling_per_sample_with_gradients() -> Result<()> {
     ));
     Ok(())
 }
+
+/// Gradients of the fused batch norm (+ ReLU), add + ReLU and ReLU ops against the same maths
+/// written with candle's differentiable tensor ops.
+#[test]
+fn fused_ops_gradients_match_candle_autograd() -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let dev = Device::Cpu;
+    let (n, c) = (700, 5);
+    let coords: Vec<[i32; 3]> = (0..n as i32).map(|i| [i % 13, i / 13, 0]).collect();
+    let set = CoordinateSet::from_samples(&[coords])?;
+    let mut rnd =
+        |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.5f32..2.0)).collect() };
+    let (xd, gd, bd, yd, gg) = (rnd(n * c), rnd(c), rnd(c), rnd(n * c), rnd(n * c));
+    let g_out = Tensor::from_slice(&gg, (n, c), &dev)?;
+    for (train, relu) in [(true, false), (true, true), (false, true)] {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let bn = SparseBatchNorm::new(c, vb.pp("bn"))?;
+        {
+            let data = vm.data().lock().unwrap();
+            data["bn.weight"].set(&Tensor::from_slice(&gd, c, &dev)?)?;
+            data["bn.bias"].set(&Tensor::from_slice(&bd, c, &dev)?)?;
+            data["bn.running_mean"].set(&Tensor::from_slice(&bd, c, &dev)?)?;
+            data["bn.running_var"].set(&Tensor::from_slice(&gd, c, &dev)?.abs()?)?;
+        }
+        let (w, b, rm, rv) = {
+            let d = vm.data().lock().unwrap();
+            (
+                d["bn.weight"].clone(),
+                d["bn.bias"].clone(),
+                d["bn.running_mean"].as_tensor().copy()?,
+                d["bn.running_var"].as_tensor().copy()?,
+            )
+        };
+        let xv = Var::from_slice(&xd, (n, c), &dev)?;
+        let x = SparseTensor::new(set.clone(), xv.as_tensor().clone())?;
+        let y = if relu {
+            bn.forward_relu_t(&x, train)?
+        } else {
+            bn.forward_t(&x, train)?
+        };
+        let gr = (y.feats() * &g_out)?.sum_all()?.backward()?;
+        // reference with candle ops
+        let xr = Var::from_slice(&xd, (n, c), &dev)?;
+        let (mean, var) = if train {
+            let m = xr.as_tensor().mean_keepdim(0)?;
+            let v = xr.as_tensor().broadcast_sub(&m)?.sqr()?.mean_keepdim(0)?;
+            (m, v)
+        } else {
+            (rm.reshape((1, c))?, rv.reshape((1, c))?)
+        };
+        let norm = xr
+            .as_tensor()
+            .broadcast_sub(&mean)?
+            .broadcast_div(&(var + 1e-5)?.sqrt()?)?
+            .broadcast_mul(w.as_tensor())?
+            .broadcast_add(b.as_tensor())?;
+        let norm = if relu { norm.relu()? } else { norm };
+        let yerr = (y.feats() - &norm)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        let grr = (&norm * &g_out)?.sum_all()?.backward()?;
+        let err = |a: &Tensor, b: &Tensor| -> Result<f32> {
+            Ok((gr.get(a).unwrap() - grr.get(b).unwrap())?
+                .abs()?
+                .max_all()?
+                .to_scalar::<f32>()?)
+        };
+        let (ex, ew, eb) = (
+            err(xv.as_tensor(), xr.as_tensor())?,
+            err(w.as_tensor(), w.as_tensor())?,
+            err(b.as_tensor(), b.as_tensor())?,
+        );
+        assert!(
+            yerr < 1e-4 && ex < 1e-4 && ew < 2e-3 && eb < 2e-3,
+            "train {train} relu {relu}: y {yerr} dx {ex} dw {ew} db {eb}"
+        );
+    }
+    // add_relu and relu
+    let av = Var::from_slice(&xd, (n, c), &dev)?;
+    let bv = Var::from_slice(&yd, (n, c), &dev)?;
+    let a = SparseTensor::new(set.clone(), av.as_tensor().clone())?;
+    let b = SparseTensor::new(set.clone(), bv.as_tensor().clone())?;
+    let y = a.add_relu(&b)?.relu()?;
+    let r = (av.as_tensor() + bv.as_tensor())?.relu()?;
+    assert_eq!(y.feats().to_vec2::<f32>()?, r.to_vec2::<f32>()?);
+    let g1 = (y.feats() * &g_out)?.sum_all()?.backward()?;
+    let mask: Vec<f32> = r
+        .flatten_all()?
+        .to_vec1::<f32>()?
+        .iter()
+        .zip(&gg)
+        .map(|(v, g)| if *v > 0.0 { *g } else { 0.0 })
+        .collect();
+    assert_eq!(
+        g1.get(av.as_tensor())
+            .unwrap()
+            .flatten_all()?
+            .to_vec1::<f32>()?,
+        mask
+    );
+    assert_eq!(
+        g1.get(bv.as_tensor())
+            .unwrap()
+            .flatten_all()?
+            .to_vec1::<f32>()?,
+        mask
+    );
+    Ok(())
+}

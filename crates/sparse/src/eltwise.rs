@@ -1,0 +1,375 @@
+//! Fused element-wise custom ops on feature matrices (batch norm + optional ReLU, add +
+//! optional ReLU, ReLU), parallel over row chunks on rayon, with their own backward passes.
+//! They replace chains of candle element-wise ops (each a full pass over `N × C` and a fresh
+//! allocation) on the hot path of a sparse network.
+
+use candle_core::{
+    bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor,
+};
+use rayon::prelude::*;
+
+/// Rows per parallel chunk.
+const ROWS: usize = 512;
+
+fn f32s<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(d) = s else {
+        bail!("{op}: only f32 is supported")
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&d[a..b]),
+        None => bail!("{op}: operand must be contiguous"),
+    }
+}
+
+fn nc(l: &Layout, op: &str) -> Result<(usize, usize)> {
+    match *l.dims() {
+        [n, c] => Ok((n, c)),
+        ref d => bail!("{op}: expected an (N, C) matrix, got {d:?}"),
+    }
+}
+
+/// Runs `f` on the contiguous f32 data of `t`.
+pub(crate) fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+    let t = t.contiguous()?;
+    let (st, l) = t.storage_and_layout();
+    match &*st {
+        candle_core::Storage::Cpu(s) => Ok(f(f32s(s, l, "with_f32")?)),
+        _ => bail!("radarloc-sparse: only CPU tensors are supported"),
+    }
+}
+
+/// Per-channel mean and biased variance of an `(N, C)` matrix (f64 accumulation).
+pub(crate) fn channel_stats(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
+    let n = x.len().checked_div(c).unwrap_or(0);
+    let (s, q) = x
+        .par_chunks(ROWS * c.max(1))
+        .map(|ch| {
+            let (mut s, mut q) = (vec![0f64; c], vec![0f64; c]);
+            for row in ch.chunks_exact(c) {
+                for ((s, q), &v) in s.iter_mut().zip(q.iter_mut()).zip(row) {
+                    let v = f64::from(v);
+                    *s += v;
+                    *q += v * v;
+                }
+            }
+            (s, q)
+        })
+        .reduce(
+            || (vec![0f64; c], vec![0f64; c]),
+            |(mut a, mut b), (c2, d)| {
+                a.iter_mut().zip(&c2).for_each(|(x, y)| *x += y);
+                b.iter_mut().zip(&d).for_each(|(x, y)| *x += y);
+                (a, b)
+            },
+        );
+    let nf = n.max(1) as f64;
+    let mean: Vec<f32> = s.iter().map(|v| (v / nf) as f32).collect();
+    let var: Vec<f32> = s
+        .iter()
+        .zip(&q)
+        .map(|(s, q)| ((q / nf - (s / nf) * (s / nf)).max(0.0)) as f32)
+        .collect();
+    (mean, var)
+}
+
+/// `y = relu?(γ · (x − mean) / sqrt(var + eps) + β)`; `mean` / `var` are the batch statistics
+/// (training: gradients flow through them) or the running ones (eval).
+pub(crate) struct BatchNormOp {
+    pub mean: Vec<f32>,
+    pub var: Vec<f32>,
+    pub eps: f32,
+    pub train: bool,
+    pub relu: bool,
+}
+
+impl BatchNormOp {
+    fn inv_std(&self) -> Vec<f32> {
+        self.var
+            .iter()
+            .map(|v| 1.0 / (v + self.eps).sqrt())
+            .collect()
+    }
+}
+
+impl CustomOp3 for BatchNormOp {
+    fn name(&self) -> &'static str {
+        "sparse-batch-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, c) = nc(l1, self.name())?;
+        let (x, g, b) = (
+            f32s(s1, l1, self.name())?,
+            f32s(s2, l2, self.name())?,
+            f32s(s3, l3, self.name())?,
+        );
+        if g.len() != c || b.len() != c || self.mean.len() != c || self.var.len() != c {
+            bail!(
+                "{}: {c} channels but parameters of {} / {}",
+                self.name(),
+                g.len(),
+                b.len()
+            )
+        }
+        let inv = self.inv_std();
+        let scale: Vec<f32> = inv.iter().zip(g).map(|(i, g)| i * g).collect();
+        let shift: Vec<f32> = (0..c).map(|j| b[j] - self.mean[j] * scale[j]).collect();
+        let mut y = vec![0f32; n * c];
+        let relu = self.relu;
+        y.par_chunks_mut(ROWS * c.max(1))
+            .zip(x.par_chunks(ROWS * c.max(1)))
+            .for_each(|(yc, xc)| {
+                for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+                    for j in 0..c {
+                        let v = xr[j] * scale[j] + shift[j];
+                        yr[j] = if relu { v.max(0.0) } else { v };
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(y), Shape::from((n, c))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        _beta: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let n = x.dim(0)?;
+        let gam = gamma.to_vec1::<f32>()?;
+        let op = BatchNormBwd {
+            mean: self.mean.clone(),
+            inv: self.inv_std(),
+            gamma: gam,
+            train: self.train,
+            relu: self.relu,
+        };
+        let out = x.apply_op3_no_bwd(res, &grad.contiguous()?, &op)?;
+        let dx = out.narrow(0, 0, n)?;
+        let dgamma = out.get(n)?;
+        let dbeta = out.get(n + 1)?;
+        Ok((Some(dx), Some(dgamma), Some(dbeta)))
+    }
+}
+
+/// `(x, y, dy) -> [dx; dγ; dβ]` as one `(N + 2, C)` matrix.
+struct BatchNormBwd {
+    mean: Vec<f32>,
+    inv: Vec<f32>,
+    gamma: Vec<f32>,
+    train: bool,
+    relu: bool,
+}
+
+impl CustomOp3 for BatchNormBwd {
+    fn name(&self) -> &'static str {
+        "sparse-batch-norm-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, c) = nc(l1, self.name())?;
+        let (x, y, dy) = (
+            f32s(s1, l1, self.name())?,
+            f32s(s2, l2, self.name())?,
+            f32s(s3, l3, self.name())?,
+        );
+        if y.len() != n * c || dy.len() != n * c {
+            bail!("{}: operand sizes differ", self.name())
+        }
+        let relu = self.relu;
+        let (mean, inv) = (&self.mean, &self.inv);
+        let masked = |yv: f32, g: f32| if relu && yv <= 0.0 { 0.0 } else { g };
+        // Σ g and Σ g · x̂ per channel
+        let (sg, sgx) = x
+            .par_chunks(ROWS * c.max(1))
+            .zip(y.par_chunks(ROWS * c.max(1)))
+            .zip(dy.par_chunks(ROWS * c.max(1)))
+            .map(|((xc, yc), gc)| {
+                let (mut a, mut b) = (vec![0f64; c], vec![0f64; c]);
+                for ((xr, yr), gr) in xc
+                    .chunks_exact(c)
+                    .zip(yc.chunks_exact(c))
+                    .zip(gc.chunks_exact(c))
+                {
+                    for j in 0..c {
+                        let g = f64::from(masked(yr[j], gr[j]));
+                        a[j] += g;
+                        b[j] += g * f64::from((xr[j] - mean[j]) * inv[j]);
+                    }
+                }
+                (a, b)
+            })
+            .reduce(
+                || (vec![0f64; c], vec![0f64; c]),
+                |(mut a, mut b), (c2, d)| {
+                    a.iter_mut().zip(&c2).for_each(|(x, y)| *x += y);
+                    b.iter_mut().zip(&d).for_each(|(x, y)| *x += y);
+                    (a, b)
+                },
+            );
+        let mut out = vec![0f32; (n + 2) * c];
+        let nf = n.max(1) as f32;
+        let (sgf, sgxf): (Vec<f32>, Vec<f32>) = (
+            sg.iter().map(|&v| v as f32).collect(),
+            sgx.iter().map(|&v| v as f32).collect(),
+        );
+        let k: Vec<f32> = (0..c).map(|j| self.gamma[j] * inv[j]).collect();
+        let train = self.train;
+        out[..n * c]
+            .par_chunks_mut(ROWS * c.max(1))
+            .zip(x.par_chunks(ROWS * c.max(1)))
+            .zip(y.par_chunks(ROWS * c.max(1)))
+            .zip(dy.par_chunks(ROWS * c.max(1)))
+            .for_each(|(((oc, xc), yc), gc)| {
+                for (((or, xr), yr), gr) in oc
+                    .chunks_exact_mut(c)
+                    .zip(xc.chunks_exact(c))
+                    .zip(yc.chunks_exact(c))
+                    .zip(gc.chunks_exact(c))
+                {
+                    for j in 0..c {
+                        let g = masked(yr[j], gr[j]);
+                        or[j] = if train {
+                            let xh = (xr[j] - mean[j]) * inv[j];
+                            k[j] * (g - sgf[j] / nf - xh * sgxf[j] / nf)
+                        } else {
+                            k[j] * g
+                        };
+                    }
+                }
+            });
+        out[n * c..(n + 1) * c].copy_from_slice(&sgxf);
+        out[(n + 1) * c..].copy_from_slice(&sgf);
+        Ok((CpuStorage::F32(out), Shape::from((n + 2, c))))
+    }
+}
+
+/// `relu?(a + b)`.
+pub(crate) struct AddOp {
+    pub relu: bool,
+}
+
+impl CustomOp2 for AddOp {
+    fn name(&self) -> &'static str {
+        "sparse-add"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, c) = nc(l1, self.name())?;
+        if l2.dims() != [n, c] {
+            bail!(
+                "{}: shapes {:?} and {:?} differ",
+                self.name(),
+                l1.dims(),
+                l2.dims()
+            )
+        }
+        let (a, b) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?);
+        let mut y = vec![0f32; n * c];
+        let relu = self.relu;
+        y.par_chunks_mut(ROWS * c.max(1))
+            .zip(
+                a.par_chunks(ROWS * c.max(1))
+                    .zip(b.par_chunks(ROWS * c.max(1))),
+            )
+            .for_each(|(yc, (ac, bc))| {
+                for ((y, a), b) in yc.iter_mut().zip(ac).zip(bc) {
+                    let v = a + b;
+                    *y = if relu { v.max(0.0) } else { v };
+                }
+            });
+        Ok((CpuStorage::F32(y), Shape::from((n, c))))
+    }
+
+    fn bwd(
+        &self,
+        _a: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let g = if self.relu {
+            res.apply_op2_no_bwd(&grad.contiguous()?, &ReluMask)?
+        } else {
+            grad.clone()
+        };
+        Ok((Some(g.clone()), Some(g)))
+    }
+}
+
+/// `relu(x)`.
+pub(crate) struct ReluOp;
+
+impl CustomOp1 for ReluOp {
+    fn name(&self) -> &'static str {
+        "sparse-relu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32s(s, l, self.name())?;
+        let mut y = vec![0f32; x.len()];
+        y.par_chunks_mut(1 << 14)
+            .zip(x.par_chunks(1 << 14))
+            .for_each(|(yc, xc)| yc.iter_mut().zip(xc).for_each(|(y, x)| *y = x.max(0.0)));
+        Ok((CpuStorage::F32(y), l.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(res.apply_op2_no_bwd(&grad.contiguous()?, &ReluMask)?))
+    }
+}
+
+/// `(y, g) -> g · [y > 0]`.
+struct ReluMask;
+
+impl CustomOp2 for ReluMask {
+    fn name(&self) -> &'static str {
+        "sparse-relu-mask"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (y, g) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?);
+        if y.len() != g.len() {
+            bail!("{}: operand sizes differ", self.name())
+        }
+        let mut d = vec![0f32; y.len()];
+        d.par_chunks_mut(1 << 14)
+            .zip(y.par_chunks(1 << 14).zip(g.par_chunks(1 << 14)))
+            .for_each(|(dc, (yc, gc))| {
+                for ((d, y), g) in dc.iter_mut().zip(yc).zip(gc) {
+                    *d = if *y > 0.0 { *g } else { 0.0 };
+                }
+            });
+        Ok((CpuStorage::F32(d), l1.shape().clone()))
+    }
+}
