@@ -73,7 +73,45 @@ fn spconv_figures() -> Result<HashMap<String, f64>> {
             }
         }
     }
+    spconv_one_thread(&md, &mut out);
     Ok(out)
+}
+
+/// spconv's 1-thread trunk figures from the line
+/// `1 thread: inference 58.6 / 416 ms, training 122 / 517 ms (batch 1 / 8).`
+fn spconv_one_thread(md: &str, out: &mut HashMap<String, f64>) {
+    let Some(line) = md.lines().find(|l| l.starts_with("1 thread:")) else {
+        return;
+    };
+    let nums: Vec<f64> = line
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .filter_map(|t| t.parse().ok())
+        .collect();
+    // [1, inf b1, inf b8, train b1, train b8, 1, 8]
+    if let [_, i1, i8, t1, t8, ..] = nums.as_slice() {
+        out.insert("1 trunk inf 1t".into(), *i1);
+        out.insert("8 trunk inf 1t".into(), *i8);
+        out.insert("1 trunk train 1t".into(), *t1);
+        out.insert("8 trunk train 1t".into(), *t8);
+    }
+}
+
+/// CPU time of all threads of this process (ns), from `/proc/self/task/*/schedstat`: with
+/// one worker thread it approximates the undisturbed wall time on a busy machine.
+fn cpu_ns() -> u64 {
+    let mut t = 0;
+    if let Ok(rd) = std::fs::read_dir("/proc/self/task") {
+        for e in rd.flatten() {
+            if let Ok(s) = std::fs::read_to_string(e.path().join("schedstat")) {
+                t += s
+                    .split_whitespace()
+                    .next()
+                    .and_then(|v| v.parse::<u64>().ok())
+                    .unwrap_or(0);
+            }
+        }
+    }
+    t
 }
 
 fn randn(n: usize, seed: u64) -> Vec<f32> {
@@ -173,7 +211,7 @@ fn cases() -> Result<Vec<Case>> {
                 flops: 3.0 * f,
                 run: Box::new(move || {
                     let y = sparse_conv(cc.x.as_tensor(), cc.w.as_tensor(), &cc.map)?;
-                    let grads = (y * &cc.g)?.sum_all()?.backward()?;
+                    let grads = y.apply_op1(GradSeed { g: cc.g.clone() })?.backward()?;
                     black_box(grads);
                     Ok(())
                 }),
@@ -213,7 +251,7 @@ fn cases() -> Result<Vec<Case>> {
             run: Box::new(move || {
                 let x = SparseTensor::new(CoordinateSet::new(cc.to_vec(), b)?, oc.clone())?;
                 let d = nc.forward(&x, true, None)?;
-                black_box((d * &gd)?.sum_all()?.backward()?);
+                black_box(d.apply_op1(GradSeed { g: gd.clone() })?.backward()?);
                 Ok(())
             }),
         });
@@ -221,6 +259,52 @@ fn cases() -> Result<Vec<Case>> {
         std::mem::forget(vm);
     }
     Ok(v)
+}
+
+/// `Σ y ⊙ g` as a scalar whose backward hands `g` to `y` directly: `loss.backward()` then
+/// equals PyTorch's `y.backward(g)` (what the spconv figures time), without candle element-wise
+/// ops on the gradient path.
+struct GradSeed {
+    g: Tensor,
+}
+
+impl candle_core::CustomOp1 for GradSeed {
+    fn name(&self) -> &'static str {
+        "grad-seed"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s: &candle_core::CpuStorage,
+        l: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let candle_core::CpuStorage::F32(y) = s else {
+            candle_core::bail!("grad-seed: f32 only")
+        };
+        let (a, b) = l
+            .contiguous_offsets()
+            .ok_or_else(|| candle_core::Error::msg("contiguous"))?;
+        let g = self.g.flatten_all()?.to_vec1::<f32>()?;
+        let dot: f32 = y[a..b].iter().zip(&g).map(|(y, g)| y * g).sum();
+        Ok((
+            candle_core::CpuStorage::F32(vec![dot]),
+            candle_core::Shape::from(()),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let s = grad.to_scalar::<f32>()?;
+        Ok(Some(if s == 1.0 {
+            self.g.clone()
+        } else {
+            (&self.g * f64::from(s))?
+        }))
+    }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -251,34 +335,43 @@ fn main() -> Result<()> {
         .and_then(|s| s.parse().ok())
         .unwrap_or(11);
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
+    let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
     for case in &cases {
         (case.run)()?; // warm-up
     }
     for _ in 0..rounds {
         for (i, case) in cases.iter().enumerate() {
-            let t = Instant::now();
+            let (t, c) = (Instant::now(), cpu_ns());
             (case.run)()?;
             times[i].push(t.elapsed().as_secs_f64() * 1e3);
+            cpu[i].push((cpu_ns() - c) as f64 / 1e6);
         }
     }
     let spconv = spconv_figures()?;
+    let threads = rayon::current_num_threads();
     println!(
-        "\nsummary: medians of {rounds} interleaved rounds, {} rayon threads; ratio = ours / spconv 2.3.8 CPU (2 threads, ../shared/peers/spconv-cpu.md)",
-        rayon::current_num_threads()
+        "\nsummary: medians of {rounds} interleaved rounds, {threads} rayon thread(s); wall = elapsed, cpu = CPU time of all threads; \
+         ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
     );
-    println!("| case | ours | GFLOP/s | spconv | ratio |\n|---|---:|---:|---:|---:|");
-    for (case, t) in cases.iter().zip(times) {
-        let m = median(t);
+    println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+    for ((case, t), c) in cases.iter().zip(times).zip(cpu) {
+        let (m, mc) = (median(t), median(c));
         let gf = if case.flops > 0.0 {
             format!("{:.1}", case.flops / m / 1e6)
         } else {
             "–".into()
         };
-        let (sp, ratio) = match spconv.get(&case.key) {
-            Some(s) => (format!("{s} ms"), format!("{:.2}", m / s)),
+        let cell = |key: &str, ours: f64| match spconv.get(key) {
+            Some(s) => (format!("{s} ms"), format!("{:.2}", ours / s)),
             None => ("–".into(), "–".into()),
         };
-        println!("| {} | {m:.2} ms | {gf} | {sp} | {ratio} |", case.label);
+        let (sp, ratio) = cell(&case.key, m);
+        let (sp1, ratio1) = cell(&format!("{} 1t", case.key), mc);
+        println!(
+            "| {} | {m:.2} ms | {mc:.2} ms | {gf} | {sp} | {ratio} | {sp1} | {ratio1} |",
+            case.label
+        );
     }
     Ok(())
 }

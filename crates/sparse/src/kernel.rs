@@ -105,6 +105,114 @@ fn block_rows(n_out: usize, cout: usize) -> usize {
     by_balance.clamp(16, by_cache.max(16))
 }
 
+#[inline(always)]
+fn fma(a: f32, b: f32, c: f32) -> f32 {
+    // a fused multiply-add instruction where the target has one (the project builds with
+    // target-cpu=native), never a libm call
+    #[cfg(target_feature = "fma")]
+    {
+        a.mul_add(b, c)
+    }
+    #[cfg(not(target_feature = "fma"))]
+    {
+        a * b + c
+    }
+}
+
+/// Pairs processed together (rows of the register tile).
+const TILE_ROWS: usize = 4;
+
+/// Fused gather → multiply → scatter-add for one offset and `NT · 16` output columns starting
+/// at `col0`: `y[o − lo] += x[i] · W` for every pair `(i, o)`, with a register tile of
+/// `TILE_ROWS` pairs × `NT` 16-lane vectors; `W (cin × cout)` row-major.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn pairs_tile<const NT: usize>(
+    yb: &mut [f32],
+    lo: usize,
+    x: &[f32],
+    cin: usize,
+    w: &[f32],
+    cout: usize,
+    col0: usize,
+    ins: &[u32],
+    outs: &[u32],
+) {
+    let width = NT * 16;
+    let mut p = 0;
+    while p + TILE_ROWS <= ins.len() {
+        let xr: [&[f32]; TILE_ROWS] = std::array::from_fn(|r| {
+            let i = ins[p + r] as usize;
+            &x[i * cin..(i + 1) * cin]
+        });
+        let mut acc = [[[0f32; 16]; NT]; TILE_ROWS];
+        for ci in 0..cin {
+            let wr = &w[ci * cout + col0..ci * cout + col0 + width];
+            for r in 0..TILE_ROWS {
+                let xv = xr[r][ci];
+                for t in 0..NT {
+                    for l in 0..16 {
+                        acc[r][t][l] = fma(xv, wr[t * 16 + l], acc[r][t][l]);
+                    }
+                }
+            }
+        }
+        for (r, a) in acc.iter().enumerate() {
+            let o = (outs[p + r] as usize - lo) * cout + col0;
+            let yr = &mut yb[o..o + width];
+            for t in 0..NT {
+                for l in 0..16 {
+                    yr[t * 16 + l] += a[t][l];
+                }
+            }
+        }
+        p += TILE_ROWS;
+    }
+    for (&i, &o) in ins[p..].iter().zip(&outs[p..]) {
+        let xr = &x[i as usize * cin..(i as usize + 1) * cin];
+        let mut acc = [[0f32; 16]; NT];
+        for (ci, &xv) in xr.iter().enumerate() {
+            let wr = &w[ci * cout + col0..ci * cout + col0 + width];
+            for t in 0..NT {
+                for l in 0..16 {
+                    acc[t][l] = fma(xv, wr[t * 16 + l], acc[t][l]);
+                }
+            }
+        }
+        let o = (o as usize - lo) * cout + col0;
+        let yr = &mut yb[o..o + width];
+        for t in 0..NT {
+            for l in 0..16 {
+                yr[t * 16 + l] += acc[t][l];
+            }
+        }
+    }
+}
+
+/// [`pairs_tile`] over all output columns (`cout` a multiple of 16), in chunks of ≤ 64.
+#[allow(clippy::too_many_arguments)]
+fn pairs_direct(
+    yb: &mut [f32],
+    lo: usize,
+    x: &[f32],
+    cin: usize,
+    w: &[f32],
+    cout: usize,
+    ins: &[u32],
+    outs: &[u32],
+) {
+    let mut col0 = 0;
+    while col0 < cout {
+        match (cout - col0) / 16 {
+            1 => pairs_tile::<1>(yb, lo, x, cin, w, cout, col0, ins, outs),
+            2 => pairs_tile::<2>(yb, lo, x, cin, w, cout, col0, ins, outs),
+            3 => pairs_tile::<3>(yb, lo, x, cin, w, cout, col0, ins, outs),
+            _ => pairs_tile::<4>(yb, lo, x, cin, w, cout, col0, ins, outs),
+        }
+        col0 += 64.min(cout - col0);
+    }
+}
+
 /// `y (n_out × cout) = Σ_k scatter_k(gather_k(x) · W_k)` over the rule book `rb`.
 ///
 /// `w` holds `kvol` matrices; with `transpose_w = false` matrix `k` is `W_k (cin × cout)`
@@ -124,7 +232,22 @@ pub(crate) fn conv_rules(
         return y;
     }
     let wk = cin * cout;
-    let (w_rs, w_cs) = if transpose_w { (1, cin) } else { (cout, 1) };
+    let direct = cout % 16 == 0;
+    // the direct kernel reads W_k row-major (cin × cout): transpose once per call if needed
+    let wt_buf: Vec<f32>;
+    let (w, w_rs, w_cs) = if transpose_w && direct {
+        wt_buf = (0..rb.kvol)
+            .flat_map(|k| {
+                let wk_ = &w[k * wk..(k + 1) * wk];
+                (0..cin).flat_map(move |ci| (0..cout).map(move |co| wk_[co * cin + ci]))
+            })
+            .collect();
+        (wt_buf.as_slice(), cout, 1)
+    } else if transpose_w {
+        (w, 1, cin)
+    } else {
+        (w, cout, 1)
+    };
     let bs = block_rows(n_out, cout);
     y.par_chunks_mut(bs * cout).enumerate().for_each_init(
         || (Vec::<f32>::new(), Vec::<f32>::new()),
@@ -155,6 +278,10 @@ pub(crate) fn conv_rules(
                     continue;
                 }
                 let (ins, outs) = (&rb.inp[r.clone()], &rb.out[r]);
+                if direct {
+                    pairs_direct(yb, lo, x, cin, &w[k * wk..(k + 1) * wk], cout, ins, outs);
+                    continue;
+                }
                 gather(ga, x, cin, ins);
                 gc.resize(n * cout, 0.0);
                 matmul(
@@ -182,6 +309,70 @@ pub(crate) fn conv_rules(
         },
     );
     y
+}
+
+/// Weight-gradient register tile: `part[ci0 + r, col0 ..] += Σ_pairs x[i, ci0 + r] · dy[o, col0 ..]`
+/// for 8 input channels × `NT` 16-lane vectors, reading rows straight from `x` / `dy`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn wgrad_tile<const NT: usize>(
+    part: &mut [f32],
+    x: &[f32],
+    cin: usize,
+    dy: &[f32],
+    cout: usize,
+    ci0: usize,
+    col0: usize,
+    ins: &[u32],
+    outs: &[u32],
+) {
+    let width = NT * 16;
+    let mut acc = [[[0f32; 16]; NT]; 8];
+    for (&i, &o) in ins.iter().zip(outs) {
+        let (i, o) = (i as usize, o as usize);
+        let xr = &x[i * cin + ci0..i * cin + ci0 + 8];
+        let dr = &dy[o * cout + col0..o * cout + col0 + width];
+        for r in 0..8 {
+            let xv = xr[r];
+            for t in 0..NT {
+                for l in 0..16 {
+                    acc[r][t][l] = fma(xv, dr[t * 16 + l], acc[r][t][l]);
+                }
+            }
+        }
+    }
+    for (r, a) in acc.iter().enumerate() {
+        let row = &mut part[(ci0 + r) * cout + col0..(ci0 + r) * cout + col0 + width];
+        for t in 0..NT {
+            for l in 0..16 {
+                row[t * 16 + l] += a[t][l];
+            }
+        }
+    }
+}
+
+/// [`wgrad_tile`] over the whole `cin × cout` block (`cin % 8 == 0`, `cout % 16 == 0`).
+fn wgrad_direct(
+    part: &mut [f32],
+    x: &[f32],
+    cin: usize,
+    dy: &[f32],
+    cout: usize,
+    ins: &[u32],
+    outs: &[u32],
+) {
+    for ci0 in (0..cin).step_by(8) {
+        let mut col0 = 0;
+        while col0 < cout {
+            if cout - col0 >= 32 {
+                wgrad_tile::<2>(part, x, cin, dy, cout, ci0, col0, ins, outs);
+                col0 += 32;
+            } else {
+                wgrad_tile::<1>(part, x, cin, dy, cout, ci0, col0, ins, outs);
+                col0 += 16;
+            }
+        }
+    }
 }
 
 /// Weight gradient: `dW_k (cin × cout) = gather_k(x)ᵀ · gather_k(dy)` over the pairs of `rb`
@@ -238,8 +429,19 @@ pub(crate) fn conv_weight_grad(
                         1,
                     );
                 } else {
-                    // sub-chunks keep the gathered rows in cache
                     let s = rb.starts[k];
+                    if cin % 8 == 0 && cout % 16 == 0 {
+                        // sub-chunks keep the rows re-read per channel group in cache
+                        let mut lo = a;
+                        while lo < b {
+                            let hi = (lo + 512).min(b);
+                            let (ins, outs) = (&rb.inp[s + lo..s + hi], &rb.out[s + lo..s + hi]);
+                            wgrad_direct(&mut part, x, cin, dy, cout, ins, outs);
+                            lo = hi;
+                        }
+                        return (k, part);
+                    }
+                    // sub-chunks keep the gathered rows in cache
                     let mut lo = a;
                     while lo < b {
                         let hi = (lo + 256).min(b);

@@ -396,6 +396,32 @@ fn transposed_matches_dense_onto_known_fine_set() -> Result<()> {
 }
 
 #[test]
+fn vectorised_paths_match_dense() -> Result<()> {
+    // channel counts that take the register-tiled kernels (C_out % 16 == 0 forward,
+    // C_in % 16 == 0 input gradient, C_in % 8 == 0 weight gradient) and their tails
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let coords = random_coords(&mut rng, 2, 5, 0.3);
+    for (k, s, cin, cout) in [
+        (3, 1, 16, 32),
+        (2, 2, 32, 16),
+        (3, 1, 8, 80),
+        (3, 2, 48, 64),
+        (1, 1, 16, 16),
+    ] {
+        check_conv(
+            coords.clone(),
+            2,
+            k,
+            s,
+            cin,
+            cout,
+            90 + (k * s + cin) as u64,
+        )?;
+    }
+    Ok(())
+}
+
+#[test]
 fn empty_and_single_voxel_inputs() -> Result<()> {
     // empty set: empty outputs and zero weight gradient
     for (k, s) in [(3, 1), (2, 2), (1, 1)] {
@@ -491,6 +517,7 @@ fn parallel_scatter_is_race_free_at_several_thread_counts() -> Result<()> {
         pool.install(|| -> Result<()> {
             check_conv(coords.clone(), 2, 3, 1, 8, 8, 60)?;
             check_conv(coords.clone(), 2, 2, 2, 8, 8, 61)?;
+            check_conv(coords.clone(), 2, 3, 1, 16, 16, 62)?;
             Ok(())
         })?;
         // and the forward outputs agree between thread counts to rounding
