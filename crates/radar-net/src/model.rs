@@ -4,9 +4,11 @@
 //! `fe_net.blocks.1.0.bn1.running_mean`, ..., `pooling.p`).
 
 use crate::config::{ConvKernels, RadarLocConfig, RadarLocVariant};
+use crate::kernels::{CylConvGeom, TConvGeom};
 use crate::{kernels, stock, RadarNetError, Result};
 use candle_core::{DType, Module, ModuleT, Tensor, Var};
 use candle_nn::{init, VarBuilder};
+use rayon::prelude::*;
 
 fn param(vb: &VarBuilder, shape: &[usize], name: &str, hint: init::Init) -> Result<Tensor> {
     vb.get_with_hints(shape, name, hint)
@@ -61,6 +63,34 @@ impl CylConv2d {
     /// The weight `(Co, Ci, k, k)`.
     pub fn weight(&self) -> &Tensor {
         &self.weight
+    }
+
+    fn geom(&self, x: &[usize]) -> candle_core::Result<CylConvGeom> {
+        CylConvGeom::new(x, self.weight.dims(), self.stride, self.pad)
+    }
+
+    /// Inference forward of `x` (geometry `g`) into `out` with `epi`.
+    fn infer_into<T: kernels::Elem>(
+        &self,
+        g: &CylConvGeom,
+        x: &[T],
+        out: &mut [T],
+        epi: &kernels::Epilogue<'_, T>,
+    ) -> candle_core::Result<()> {
+        let (ws, wl) = self.weight.storage_and_layout();
+        T::conv_fwd_into(g, x, cpu_slice::<T>(&ws, wl)?, out, epi);
+        Ok(())
+    }
+}
+
+/// The contiguous CPU data of a tensor's storage.
+fn cpu_slice<'a, T: candle_core::WithDType>(
+    s: &'a candle_core::Storage,
+    l: &candle_core::Layout,
+) -> candle_core::Result<&'a [T]> {
+    match s {
+        candle_core::Storage::Cpu(c) => kernels::slice::<T>(c, l, "RadarLoc inference"),
+        _ => candle_core::bail!("RadarLoc inference runs on CPU tensors only"),
     }
 }
 
@@ -166,6 +196,28 @@ impl BatchNorm2d {
                 }
             }
         }
+    }
+
+    /// Eval-mode scale and shift per channel: `y = x · scale + shift`.
+    fn folded<T: candle_core::WithDType>(&self) -> candle_core::Result<(Vec<T>, Vec<T>)> {
+        let v = |t: &Tensor| t.to_dtype(DType::F64)?.to_vec1::<f64>();
+        let (g, b) = (v(&self.weight)?, v(&self.bias)?);
+        let (m, var) = (
+            v(self.running_mean.as_tensor())?,
+            v(self.running_var.as_tensor())?,
+        );
+        let scale: Vec<f64> = g
+            .iter()
+            .zip(&var)
+            .map(|(g, v)| g / (v + self.eps).sqrt())
+            .collect();
+        let shift = b
+            .iter()
+            .zip(&m)
+            .zip(&scale)
+            .map(|((b, m), s)| T::from_f64(b - m * s))
+            .collect();
+        Ok((scale.into_iter().map(T::from_f64).collect(), shift))
     }
 
     /// Running mean (updated by every train-mode forward).
@@ -491,9 +543,164 @@ impl RadarLoc {
 
     /// Descriptors `(B, fpn_channels)`; `train` selects batch statistics (and updates the
     /// running statistics) instead of the running statistics.
+    ///
+    /// In eval mode with the custom kernels (published variant, CPU) this runs the fused
+    /// inference path ([`RadarLoc::forward_inference`]): the descriptors are then constants
+    /// (no gradient flows back). [`RadarLoc::forward_graph_t`] keeps the autograd graph in
+    /// eval mode too.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if !train && self.inference_supported(x) {
+            return self.forward_inference(x);
+        }
+        self.forward_graph_t(x, train)
+    }
+
+    /// Descriptors through candle ops with autograd (both modes).
+    pub fn forward_graph_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let s = self.stages_t(x, train)?;
         Ok(self.pooling.forward(&s.fpn)?)
+    }
+
+    fn inference_supported(&self, x: &Tensor) -> bool {
+        self.cfg.kernels == ConvKernels::Custom
+            && self.cfg.variant == RadarLocVariant::Published
+            && x.device().is_cpu()
+            && matches!(self.dtype, DType::F32 | DType::F64)
+    }
+
+    /// Eval-mode descriptors without an autograd graph: every BatchNorm folded into its
+    /// convolution's epilogue (with the ReLU and the residual add), activations in reused
+    /// per-thread buffers. Same result as `forward_graph_t(x, false)` up to rounding.
+    pub fn forward_inference(&self, x: &Tensor) -> Result<Tensor> {
+        self.check_input(x)?;
+        if !self.inference_supported(x) {
+            return Err(RadarNetError::Input {
+                shape: x.dims().to_vec(),
+                dtype: x.dtype(),
+                reason: "the inference path needs the custom kernels, the published variant and a CPU f32/f64 tensor".into(),
+            });
+        }
+        let d = match self.dtype {
+            DType::F64 => self.infer::<f64>(x)?,
+            _ => self.infer::<f32>(x)?,
+        };
+        Ok(d)
+    }
+
+    fn infer<T: kernels::Elem>(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        use kernels::{Epilogue, Scratch};
+        let x = x.contiguous()?;
+        let (xs, xl) = x.storage_and_layout();
+        let xv = cpu_slice::<T>(&xs, xl)?;
+        let dims = x.dims4()?;
+        let b = dims.0;
+        let mut cur: Scratch<T>;
+        // conv0 + bn0 + relu
+        let (a0, s0) = self.bn0.folded::<T>()?;
+        let g0 = self.conv0.geom(&[dims.0, dims.1, dims.2, dims.3])?;
+        cur = Scratch::take(g0.b * g0.co * g0.npix());
+        let epi0 = Epilogue {
+            affine: Some((&a0[..], &s0[..])),
+            residual: None,
+            relu: true,
+        };
+        self.conv0.infer_into(&g0, xv, &mut cur, &epi0)?;
+        drop(xs);
+        let mut cdims = [b, g0.co, g0.ho, g0.wo];
+        // level 3 = the output of the third block = the input of the fourth
+        let mut level3: Option<(Scratch<T>, [usize; 4])> = None;
+        let last = self.blocks.len().saturating_sub(1);
+        for (i, blk) in self.blocks.iter().enumerate() {
+            let gd = blk.ds_conv.geom(&cdims)?;
+            let g1 = blk.conv1.geom(&cdims)?;
+            let odims = [b, g1.co, g1.ho, g1.wo];
+            let g2 = blk.conv2.geom(&odims)?;
+            let (ad, sd) = blk.ds_bn.folded::<T>()?;
+            let (a1, s1) = blk.bn1.folded::<T>()?;
+            let (a2, s2) = blk.bn2.folded::<T>()?;
+            let n = gd.b * gd.co * gd.npix();
+            let mut dsb = Scratch::take(n);
+            let epi = Epilogue {
+                affine: Some((&ad[..], &sd[..])),
+                residual: None,
+                relu: false,
+            };
+            blk.ds_conv.infer_into(&gd, &cur, &mut dsb, &epi)?;
+            let mut t1 = Scratch::take(n);
+            let epi = Epilogue {
+                affine: Some((&a1[..], &s1[..])),
+                residual: None,
+                relu: true,
+            };
+            blk.conv1.infer_into(&g1, &cur, &mut t1, &epi)?;
+            let input = std::mem::replace(&mut cur, Scratch::take(n));
+            let epi = Epilogue {
+                affine: Some((&a2[..], &s2[..])),
+                residual: Some(&dsb[..]),
+                relu: true,
+            };
+            blk.conv2.infer_into(&g2, &t1, &mut cur, &epi)?;
+            drop((t1, dsb));
+            if i == last {
+                level3 = Some((input, cdims));
+            }
+            cdims = odims;
+        }
+        let Some((l3, d3)) = level3 else {
+            candle_core::bail!("RadarLoc inference: the network has no blocks")
+        };
+        // FPN: lateral4(b4) -> tconv + bias, + lateral3(b3)
+        let g4 = self.lateral4.geom(&cdims)?;
+        let mut z4 = Scratch::take(g4.b * g4.co * g4.npix());
+        self.lateral4
+            .infer_into(&g4, &cur, &mut z4, &Epilogue::none())?;
+        drop(cur);
+        let tg = TConvGeom::new(&[b, g4.co, g4.ho, g4.wo], self.tconv_weight.dims())?;
+        let (uh, uw) = (g4.ho * tg.s, g4.wo * tg.s);
+        let mut up = Scratch::take(b * tg.co * uh * uw);
+        {
+            let (ws, wl) = self.tconv_weight.storage_and_layout();
+            let bias = self.tconv_bias.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+            let bias: Vec<T> = bias.into_iter().map(T::from_f64).collect();
+            kernels::tconv_fwd_into(&tg, &z4, cpu_slice::<T>(&ws, wl)?, &bias, &mut up);
+        }
+        drop(z4);
+        let g3 = self.lateral3.geom(&d3)?;
+        if [g3.co, g3.ho, g3.wo] != [tg.co, uh, uw] {
+            candle_core::bail!(
+                "RadarLoc inference: FPN levels do not line up ({:?} vs {:?})",
+                [g3.co, g3.ho, g3.wo],
+                [tg.co, uh, uw]
+            )
+        }
+        let mut fpn = Scratch::take(b * g3.co * g3.npix());
+        let epi = Epilogue {
+            affine: None,
+            residual: Some(&up[..]),
+            relu: false,
+        };
+        self.lateral3.infer_into(&g3, &l3, &mut fpn, &epi)?;
+        drop((l3, up));
+        // GeM
+        let p = self
+            .pooling
+            .p
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        let Some(&p) = p.first() else {
+            candle_core::bail!("RadarLoc inference: empty GeM exponent")
+        };
+        let npix = g3.npix();
+        let eps = self.pooling.eps;
+        let gem =
+            |plane: &[T]| T::from_f64((T::pow_sum(plane, p, eps) / npix as f64).powf(1.0 / p));
+        let desc: Vec<T> = if rayon::current_num_threads() > 1 {
+            fpn.par_chunks(npix).map(gem).collect()
+        } else {
+            fpn.chunks(npix).map(gem).collect()
+        };
+        Tensor::from_vec(desc, (b, g3.co), x.device())
     }
 
     /// Every BatchNorm layer with its state-dict prefix (for checking running statistics).

@@ -245,3 +245,39 @@ fn weight_file_errors_name_the_file() -> Result<()> {
     }
     Ok(())
 }
+
+#[test]
+fn inference_path_matches_the_autograd_graph_in_eval_mode() -> Result<()> {
+    for (dtype, tol) in [(DType::F32, 2e-6), (DType::F64, 1e-12)] {
+        let (net, _vm) = fresh(&RadarLocConfig::default(), dtype)?;
+        // non-trivial running statistics and BN affine parameters
+        let xt = Tensor::randn(0f64, 1f64, (4, 1, 64, 96), &Device::Cpu)?.to_dtype(dtype)?;
+        for _ in 0..3 {
+            net.forward_t(&xt, true)?;
+        }
+        for b in [1usize, 3] {
+            let x = (Tensor::randn(0f64, 1f64, (b, 1, 64, 96), &Device::Cpu)? * 2.0)?
+                .to_dtype(dtype)?;
+            let fast = net.forward_inference(&x)?;
+            let graph = net.forward_graph_t(&x, false)?;
+            assert_eq!(fast.dims(), [b, 256]);
+            let r = common::rel_to_max(&fast, &graph)?;
+            assert!(r < tol, "{dtype:?} batch {b}: {r:.2e}");
+            // forward_t(eval) takes the inference path
+            let via = net.forward_t(&x, false)?;
+            assert!(common::rel_to_max(&via, &fast)? == 0.0);
+        }
+    }
+    // the paper variant (ECA) and stock kernels are not covered by it: a typed error
+    let (paper, _vm) = fresh(
+        &RadarLocConfig {
+            variant: radarloc_radar_net::RadarLocVariant::Paper,
+            ..RadarLocConfig::default()
+        },
+        DType::F32,
+    )?;
+    let x = Tensor::randn(0f32, 1f32, (1, 1, 64, 64), &Device::Cpu)?;
+    assert!(paper.forward_inference(&x).is_err());
+    assert_eq!(paper.forward_t(&x, false)?.dims(), [1, 256]);
+    Ok(())
+}

@@ -4,11 +4,11 @@
 //! Accumulation is in f64; planes `(b, c)` are processed in parallel.
 
 use super::conv::slice;
+use super::scratch::{for_chunks_mut, map_chunks};
 use candle_core::backend::BackendStorage;
 use candle_core::{
     bail, CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
 };
-use rayon::prelude::*;
 
 fn dims4(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
     match l.dims() {
@@ -24,11 +24,7 @@ fn channel_sums<T: WithDType>(
     hw: usize,
     f: impl Fn(usize, &[T]) -> f64 + Sync,
 ) -> Vec<f64> {
-    let per_plane: Vec<f64> = x
-        .par_chunks(hw)
-        .enumerate()
-        .map(|(i, p)| f(i % c, p))
-        .collect();
+    let per_plane: Vec<f64> = map_chunks(x, hw, |i, p| f(i % c, p));
     let mut out = vec![0.0; c];
     for (i, v) in per_plane.iter().enumerate() {
         out[i % c] += v;
@@ -103,12 +99,10 @@ impl BnApply {
             .map(|i| beta[i].to_f64() - self.mean[i] * scale[i])
             .collect();
         let mut y = vec![T::from_f64(0.0); x.len()];
-        y.par_chunks_mut(hw)
-            .zip(x.par_chunks(hw))
-            .enumerate()
-            .for_each(|(i, (yp, xp))| {
-                apply_plane(xp, yp, scale[i % c], shift[i % c], self.relu);
-            });
+        for_chunks_mut(&mut y, hw, |i, yp| {
+            let xp = &x[i * hw..(i + 1) * hw];
+            apply_plane(xp, yp, scale[i % c], shift[i % c], self.relu);
+        });
         y
     }
 }
@@ -240,27 +234,24 @@ impl BnBwd {
         let zero = T::from_f64(0.0);
         let relu = self.op.relu;
         let masked = move |yv: T, g: T| if relu && yv <= zero { 0.0 } else { g.to_f64() };
-        let planes = || {
-            x.par_chunks(hw)
-                .zip(y.par_chunks(hw))
-                .zip(dy.par_chunks(hw))
-                .enumerate()
+        let plane = |i: usize| {
+            let r = i * hw..(i + 1) * hw;
+            (&x[r.clone()], &y[r.clone()], &dy[r])
         };
         match &self.stage {
             BwdStage::Sums => {
-                let per: Vec<(f64, f64)> = planes()
-                    .map(|(i, ((xp, yp), gp))| {
-                        let (m, is) = (self.op.mean[i % c], self.op.invstd[i % c]);
-                        let mut s0 = 0.0;
-                        let mut s1 = 0.0;
-                        for ((&xv, &yv), &g) in xp.iter().zip(yp).zip(gp) {
-                            let d = masked(yv, g);
-                            s0 += d;
-                            s1 += d * (xv.to_f64() - m) * is;
-                        }
-                        (s0, s1)
-                    })
-                    .collect();
+                let per: Vec<(f64, f64)> = map_chunks(x, hw, |i, _| {
+                    let (xp, yp, gp) = plane(i);
+                    let (m, is) = (self.op.mean[i % c], self.op.invstd[i % c]);
+                    let mut s0 = 0.0;
+                    let mut s1 = 0.0;
+                    for ((&xv, &yv), &g) in xp.iter().zip(yp).zip(gp) {
+                        let d = masked(yv, g);
+                        s0 += d;
+                        s1 += d * (xv.to_f64() - m) * is;
+                    }
+                    (s0, s1)
+                });
                 let mut out = vec![0.0; 2 * c];
                 for (i, (s0, s1)) in per.iter().enumerate() {
                     out[i % c] += s0;
@@ -275,26 +266,23 @@ impl BnBwd {
             } => {
                 let n = (b * hw) as f64;
                 let mut dx = vec![zero; x.len()];
-                dx.par_chunks_mut(hw)
-                    .zip(planes())
-                    .for_each(|(dxp, (i, ((xp, yp), gp)))| {
-                        let ch = i % c;
-                        let (m, is) = (self.op.mean[ch], self.op.invstd[ch]);
-                        let k = gamma[ch] * is;
-                        if self.op.batch_stats {
-                            let (mdy, mdyx) = (sum_dy[ch] / n, sum_dy_xhat[ch] / n);
-                            for (o, ((&xv, &yv), &g)) in
-                                dxp.iter_mut().zip(xp.iter().zip(yp).zip(gp))
-                            {
-                                let xhat = (xv.to_f64() - m) * is;
-                                *o = T::from_f64(k * (masked(yv, g) - mdy - xhat * mdyx));
-                            }
-                        } else {
-                            for (o, (&yv, &g)) in dxp.iter_mut().zip(yp.iter().zip(gp)) {
-                                *o = T::from_f64(k * masked(yv, g));
-                            }
+                for_chunks_mut(&mut dx, hw, |i, dxp| {
+                    let (xp, yp, gp) = plane(i);
+                    let ch = i % c;
+                    let (m, is) = (self.op.mean[ch], self.op.invstd[ch]);
+                    let k = gamma[ch] * is;
+                    if self.op.batch_stats {
+                        let (mdy, mdyx) = (sum_dy[ch] / n, sum_dy_xhat[ch] / n);
+                        for (o, ((&xv, &yv), &g)) in dxp.iter_mut().zip(xp.iter().zip(yp).zip(gp)) {
+                            let xhat = (xv.to_f64() - m) * is;
+                            *o = T::from_f64(k * (masked(yv, g) - mdy - xhat * mdyx));
                         }
-                    });
+                    } else {
+                        for (o, (&yv, &g)) in dxp.iter_mut().zip(yp.iter().zip(gp)) {
+                            *o = T::from_f64(k * masked(yv, g));
+                        }
+                    }
+                });
                 dx
             }
         }

@@ -291,7 +291,7 @@ fn group_size(g: &CylConvGeom) -> usize {
 }
 
 /// Copies image-major `(gi, rows, npix)` into row-major `rows × (gi·npix)`.
-fn gather_rows<T: Copy>(src: &[T], rows: usize, npix: usize, dst: &mut [T]) {
+pub(crate) fn gather_rows<T: Copy>(src: &[T], rows: usize, npix: usize, dst: &mut [T]) {
     let ld = dst.len() / rows;
     for (i, img) in src.chunks_exact(rows * npix).enumerate() {
         for (r, v) in img.chunks_exact(npix).enumerate() {
@@ -310,85 +310,225 @@ fn scatter_rows<T: Copy>(src: &[T], rows: usize, npix: usize, dst: &mut [T]) {
     }
 }
 
-/// Runs `f(inputs, outputs, parallelism)` over groups of [`group_size`] images: groups in
-/// parallel when there are several and several threads, else one group at a time with a
-/// parallel GEMM.
+/// Runs `f(first_image, inputs, outputs, parallelism)` over groups of [`group_size`]
+/// images: groups in parallel when there are several and several threads, else one group
+/// at a time with a parallel GEMM.
 fn per_group<T, F>(g: &CylConvGeom, inp: &[T], n_in: usize, out: &mut [T], n_out: usize, f: F)
 where
     T: WithDType,
-    F: Fn(&[T], &mut [T], Parallelism) + Sync,
+    F: Fn(usize, &[T], &mut [T], Parallelism) + Sync,
 {
     let gs = group_size(g);
     if g.b > gs && rayon::current_num_threads() > 1 {
         out.par_chunks_mut(gs * n_out)
             .zip(inp.par_chunks(gs * n_in))
-            .for_each(|(o, i)| f(i, o, Parallelism::None));
+            .enumerate()
+            .for_each(|(j, (o, i))| f(j * gs, i, o, Parallelism::None));
     } else {
-        for (o, i) in out.chunks_mut(gs * n_out).zip(inp.chunks(gs * n_in)) {
-            f(i, o, outer_parallelism());
+        for (j, (o, i)) in out
+            .chunks_mut(gs * n_out)
+            .zip(inp.chunks(gs * n_in))
+            .enumerate()
+        {
+            f(j * gs, i, o, outer_parallelism());
         }
+    }
+}
+
+/// What a forward convolution applies to each finished output image (inference fusion):
+/// `relu?(y · scale[c] + shift[c] + residual)`.
+#[derive(Clone, Copy)]
+pub(crate) struct Epilogue<'a, T> {
+    /// Per-output-channel scale and shift (a folded eval-mode BatchNorm).
+    pub affine: Option<(&'a [T], &'a [T])>,
+    /// A tensor of the output's shape (whole batch) to add.
+    pub residual: Option<&'a [T]>,
+    /// ReLU last.
+    pub relu: bool,
+}
+
+impl<T: WithDType> Epilogue<'_, T> {
+    /// Nothing applied.
+    pub fn none() -> Self {
+        Self {
+            affine: None,
+            residual: None,
+            relu: false,
+        }
+    }
+
+    fn is_none(&self) -> bool {
+        self.affine.is_none() && self.residual.is_none() && !self.relu
+    }
+
+    /// Applies to image `img` of the batch, `out` = its `(Co, npix)` output.
+    pub fn apply(&self, img: usize, npix: usize, out: &mut [T]) {
+        if self.is_none() {
+            return;
+        }
+        let zero = T::from_f64(0.0);
+        let n = out.len();
+        let res = self.residual.map(|r| &r[img * n..(img + 1) * n]);
+        for (c, plane) in out.chunks_exact_mut(npix).enumerate() {
+            let (a, b) = match self.affine {
+                Some((sc, sh)) => (sc[c], sh[c]),
+                None => (T::from_f64(1.0), zero),
+            };
+            match res {
+                Some(r) => {
+                    for (o, &v) in plane.iter_mut().zip(&r[c * npix..(c + 1) * npix]) {
+                        *o = *o * a + b + v;
+                    }
+                }
+                None => {
+                    for o in plane.iter_mut() {
+                        *o = *o * a + b;
+                    }
+                }
+            }
+            if self.relu {
+                for o in plane.iter_mut() {
+                    if *o < zero {
+                        *o = zero;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Element types of the inference path: picks the forward kernel per dtype.
+pub(crate) trait Elem: Pooled {
+    /// Forward into `out` with `epi` ([`ConvAlgo::Auto`]'s choice of kernel).
+    fn conv_fwd_into(
+        g: &CylConvGeom,
+        x: &[Self],
+        w: &[Self],
+        out: &mut [Self],
+        epi: &Epilogue<'_, Self>,
+    );
+    /// `Σ max(v, eps)^p` over a plane, in f64.
+    fn pow_sum(plane: &[Self], p: f64, eps: f64) -> f64;
+}
+
+impl Elem for f32 {
+    fn conv_fwd_into(
+        g: &CylConvGeom,
+        x: &[f32],
+        w: &[f32],
+        out: &mut [f32],
+        epi: &Epilogue<'_, f32>,
+    ) {
+        if ConvAlgo::Auto.direct(g, DIRECT_FWD_MIN_PIXELS) {
+            direct::fwd_into(g, x, w, out, epi)
+        } else {
+            fwd_into(g, x, w, out, epi)
+        }
+    }
+    fn pow_sum(plane: &[f32], p: f64, eps: f64) -> f64 {
+        let (p, eps) = (p as f32, eps as f32);
+        plane
+            .iter()
+            .map(|&v| f64::from((p * v.max(eps).ln()).exp()))
+            .sum()
+    }
+}
+
+impl Elem for f64 {
+    fn conv_fwd_into(
+        g: &CylConvGeom,
+        x: &[f64],
+        w: &[f64],
+        out: &mut [f64],
+        epi: &Epilogue<'_, f64>,
+    ) {
+        fwd_into(g, x, w, out, epi)
+    }
+    fn pow_sum(plane: &[f64], p: f64, eps: f64) -> f64 {
+        plane.iter().map(|&v| v.max(eps).powf(p)).sum()
     }
 }
 
 /// Forward: `out[b] = W (Co × CiKK) · im2col(x[b])`, several images per GEMM.
 pub(crate) fn fwd<T: Pooled>(g: &CylConvGeom, x: &[T], w: &[T]) -> Vec<T> {
     let mut out = vec![T::from_f64(0.0); g.b * g.out_img()];
+    fwd_into(g, x, w, &mut out, &Epilogue::none());
+    out
+}
+
+/// [`fwd`] into `out` (every element written), with `epi` applied to each image.
+pub(crate) fn fwd_into<T: Pooled>(
+    g: &CylConvGeom,
+    x: &[T],
+    w: &[T],
+    out: &mut [T],
+    epi: &Epilogue<'_, T>,
+) {
     let (kd, npix) = (g.kdim(), g.npix());
-    per_group(g, x, g.in_img(), &mut out, g.out_img(), |xg, og, par| {
+    per_group(g, x, g.in_img(), out, g.out_img(), |b0, xg, og, par| {
         let gi = xg.len() / g.in_img();
         let gn = gi * npix;
         let lhs = View::rm(w, kd);
         if gi == 1 && g.is_pointwise() {
             matmul(g.co, npix, kd, og, false, lhs, View::rm(xg, npix), par);
-            return;
-        }
-        let mut col = Scratch::take(kd * gn);
-        for (i, xb) in xg.chunks_exact(g.in_img()).enumerate() {
-            im2col(g, xb, &mut col, gn, i * npix);
-        }
-        if gi == 1 {
-            matmul(g.co, npix, kd, og, false, lhs, View::rm(&col, npix), par);
         } else {
-            let mut y = Scratch::take(g.co * gn);
-            matmul(g.co, gn, kd, &mut y, false, lhs, View::rm(&col, gn), par);
-            scatter_rows(&y, g.co, npix, og);
+            let mut col = Scratch::take(kd * gn);
+            for (i, xb) in xg.chunks_exact(g.in_img()).enumerate() {
+                im2col(g, xb, &mut col, gn, i * npix);
+            }
+            if gi == 1 {
+                matmul(g.co, npix, kd, og, false, lhs, View::rm(&col, npix), par);
+            } else {
+                let mut y = Scratch::take(g.co * gn);
+                matmul(g.co, gn, kd, &mut y, false, lhs, View::rm(&col, gn), par);
+                scatter_rows(&y, g.co, npix, og);
+            }
+        }
+        for (i, ob) in og.chunks_exact_mut(g.out_img()).enumerate() {
+            epi.apply(b0 + i, npix, ob);
         }
     });
-    out
 }
 
 /// Backward-input: `dx[b] = col2im(Wᵀ (CiKK × Co) · dout[b])`, several images per GEMM.
 pub(crate) fn bwd_input<T: Pooled>(g: &CylConvGeom, dout: &[T], w: &[T]) -> Vec<T> {
     let mut dx = vec![T::from_f64(0.0); g.b * g.in_img()];
     let (kd, npix) = (g.kdim(), g.npix());
-    per_group(g, dout, g.out_img(), &mut dx, g.in_img(), |dg, xg, par| {
-        let gi = dg.len() / g.out_img();
-        let gn = gi * npix;
-        let lhs = View::rm_t(w, kd);
-        let mut gathered;
-        let rhs: &[T] = if gi == 1 {
-            dg
-        } else {
-            gathered = Scratch::take(g.co * gn);
-            gather_rows(dg, g.co, npix, &mut gathered);
-            &gathered
-        };
-        if g.is_pointwise() {
-            if gi == 1 {
-                matmul(kd, npix, g.co, xg, false, lhs, View::rm(rhs, npix), par);
+    per_group(
+        g,
+        dout,
+        g.out_img(),
+        &mut dx,
+        g.in_img(),
+        |_, dg, xg, par| {
+            let gi = dg.len() / g.out_img();
+            let gn = gi * npix;
+            let lhs = View::rm_t(w, kd);
+            let mut gathered;
+            let rhs: &[T] = if gi == 1 {
+                dg
             } else {
-                let mut d = Scratch::take(kd * gn);
-                matmul(kd, gn, g.co, &mut d, false, lhs, View::rm(rhs, gn), par);
-                scatter_rows(&d, kd, npix, xg);
+                gathered = Scratch::take(g.co * gn);
+                gather_rows(dg, g.co, npix, &mut gathered);
+                &gathered
+            };
+            if g.is_pointwise() {
+                if gi == 1 {
+                    matmul(kd, npix, g.co, xg, false, lhs, View::rm(rhs, npix), par);
+                } else {
+                    let mut d = Scratch::take(kd * gn);
+                    matmul(kd, gn, g.co, &mut d, false, lhs, View::rm(rhs, gn), par);
+                    scatter_rows(&d, kd, npix, xg);
+                }
+                return;
             }
-            return;
-        }
-        let mut dcol = Scratch::take(kd * gn);
-        matmul(kd, gn, g.co, &mut dcol, false, lhs, View::rm(rhs, gn), par);
-        for (i, dxb) in xg.chunks_exact_mut(g.in_img()).enumerate() {
-            col2im(g, &dcol, gn, i * npix, dxb);
-        }
-    });
+            let mut dcol = Scratch::take(kd * gn);
+            matmul(kd, gn, g.co, &mut dcol, false, lhs, View::rm(rhs, gn), par);
+            for (i, dxb) in xg.chunks_exact_mut(g.in_img()).enumerate() {
+                col2im(g, &dcol, gn, i * npix, dxb);
+            }
+        },
+    );
     dx
 }
 

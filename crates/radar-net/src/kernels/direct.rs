@@ -11,7 +11,7 @@
 //! Backward-weight uses the same layout: `dW[co][tap] = Σ_n dout_flat[co][n] ·
 //! ph[off(tap) + n]`, a micro-kernel of 6 output channels × 4 taps reducing over `n`.
 
-use super::conv::CylConvGeom;
+use super::conv::{CylConvGeom, Epilogue};
 use super::scratch::Scratch;
 use rayon::prelude::*;
 
@@ -232,29 +232,48 @@ mod avx512 {
     }
 }
 
-/// Forward of one image into `out` (`Co × Ho·Wo`).
-fn fwd_image(g: &CylConvGeom, f: &Flat, offs: &[usize], wpk: &[f32], x: &[f32], out: &mut [f32]) {
+/// Forward of one image into `out` (`Co × Ho·Wo`); the channel tiles in parallel when
+/// `par`.
+fn fwd_image(
+    g: &CylConvGeom,
+    f: &Flat,
+    offs: &[usize],
+    wpk: &[f32],
+    x: &[f32],
+    out: &mut [f32],
+    par: bool,
+) {
     let kd = g.kdim();
     let mut ph = Scratch::<f32>::take(f.len);
     split(g, f, x, &mut ph);
     let tiles = g.co.div_ceil(CT);
     let mut y = Scratch::<f32>::take(tiles * CT * f.npad);
-    for t in 0..tiles {
+    let ph: &[f32] = &ph;
+    let tile = |t: usize, yt: &mut [f32]| {
         let wt = &wpk[t * kd * CT..(t + 1) * kd * CT];
         for n0 in (0..f.npad).step_by(NT) {
             // SAFETY: `available()` was checked by the caller; `ph` holds
             // `max(offs) + npad + NT` elements (see `Flat::len`), `wt` holds `kd · CT`,
-            // and `y` holds `tiles · CT · npad` with `n0 + NT <= npad`.
+            // and `yt` holds `CT · npad` with `n0 + NT <= npad`.
             #[cfg(target_arch = "x86_64")]
             unsafe {
                 avx512::fwd_tile(
                     ph.as_ptr().add(n0),
                     offs,
                     wt.as_ptr(),
-                    y.as_mut_ptr().add(t * CT * f.npad + n0),
+                    yt.as_mut_ptr().add(n0),
                     f.npad,
                 );
             }
+        }
+    };
+    if par {
+        y.par_chunks_mut(CT * f.npad)
+            .enumerate()
+            .for_each(|(t, yt)| tile(t, yt));
+    } else {
+        for (t, yt) in y.chunks_mut(CT * f.npad).enumerate() {
+            tile(t, yt);
         }
     }
     let npix = g.npix();
@@ -267,16 +286,40 @@ fn fwd_image(g: &CylConvGeom, f: &Flat, offs: &[usize], wpk: &[f32], x: &[f32], 
     }
 }
 
-/// Forward of a batch (f32, AVX-512): images in parallel.
-pub(crate) fn fwd(g: &CylConvGeom, x: &[f32], w: &[f32]) -> Vec<f32> {
+/// Forward of a batch (f32, AVX-512) into `out`, `epi` applied per image: images in
+/// parallel, or the channel tiles of each image when there are fewer images than threads.
+pub(crate) fn fwd_into(
+    g: &CylConvGeom,
+    x: &[f32],
+    w: &[f32],
+    out: &mut [f32],
+    epi: &Epilogue<'_, f32>,
+) {
     let f = Flat::new(g);
     let offs = f.offsets(g);
     let wpk = pack_weights(g.co, g.kdim(), w);
-    let (ni, no) = (g.ci * g.h * g.w, g.co * g.npix());
-    let mut out = vec![0f32; g.b * no];
-    out.par_chunks_mut(no)
-        .zip(x.par_chunks(ni))
-        .for_each(|(o, xb)| fwd_image(g, &f, &offs, &wpk, xb, o));
+    let (ni, no, npix) = (g.ci * g.h * g.w, g.co * g.npix(), g.npix());
+    let nt = rayon::current_num_threads();
+    if g.b >= nt && nt > 1 {
+        out.par_chunks_mut(no)
+            .zip(x.par_chunks(ni))
+            .enumerate()
+            .for_each(|(i, (o, xb))| {
+                fwd_image(g, &f, &offs, &wpk, xb, o, false);
+                epi.apply(i, npix, o);
+            });
+    } else {
+        for (i, (o, xb)) in out.chunks_mut(no).zip(x.chunks(ni)).enumerate() {
+            fwd_image(g, &f, &offs, &wpk, xb, o, nt > 1);
+            epi.apply(i, npix, o);
+        }
+    }
+}
+
+/// Forward of a batch (f32, AVX-512).
+pub(crate) fn fwd(g: &CylConvGeom, x: &[f32], w: &[f32]) -> Vec<f32> {
+    let mut out = vec![0f32; g.b * g.co * g.npix()];
+    fwd_into(g, x, w, &mut out, &Epilogue::none());
     out
 }
 
@@ -342,20 +385,23 @@ pub(crate) fn bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
     };
     let nt = rayon::current_num_threads().clamp(1, g.b.max(1));
     let per = g.b.div_ceil(nt);
-    let parts: Vec<Vec<f64>> = (0..nt)
-        .into_par_iter()
-        .map(|t| {
-            let mut dw = vec![0f64; g.co * kd];
-            for bi in t * per..((t + 1) * per).min(g.b) {
-                one(
-                    &x[bi * ni..(bi + 1) * ni],
-                    &dout[bi * no..(bi + 1) * no],
-                    &mut dw,
-                );
-            }
-            dw
-        })
-        .collect();
+    let part = |t: usize| {
+        let mut dw = vec![0f64; g.co * kd];
+        for bi in t * per..((t + 1) * per).min(g.b) {
+            one(
+                &x[bi * ni..(bi + 1) * ni],
+                &dout[bi * no..(bi + 1) * no],
+                &mut dw,
+            );
+        }
+        dw
+    };
+    // one thread: stay on the caller's thread (no hand-off to the pool)
+    let parts: Vec<Vec<f64>> = if nt > 1 {
+        (0..nt).into_par_iter().map(part).collect()
+    } else {
+        vec![part(0)]
+    };
     let mut dw = vec![0f32; g.co * kd];
     for (i, o) in dw.iter_mut().enumerate() {
         *o = parts.iter().map(|p| p[i]).sum::<f64>() as f32;

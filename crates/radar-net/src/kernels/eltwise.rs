@@ -2,9 +2,9 @@
 //! both inputs), replacing candle's add, relu and the relu backward's compare + cast + mul.
 
 use super::conv::{dispatch2, slice};
+use super::scratch::for_chunks_mut;
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
-use rayon::prelude::*;
 
 const CHUNK: usize = 1 << 14;
 
@@ -13,27 +13,25 @@ struct AddRelu;
 fn add_relu<T: WithDType>(a: &[T], b: &[T]) -> Vec<T> {
     let zero = T::from_f64(0.0);
     let mut y = vec![zero; a.len()];
-    y.par_chunks_mut(CHUNK)
-        .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
-        .for_each(|(y, (a, b))| {
-            for (o, (&u, &v)) in y.iter_mut().zip(a.iter().zip(b)) {
-                let s = u + v;
-                *o = if s > zero { s } else { zero };
-            }
-        });
+    for_chunks_mut(&mut y, CHUNK, |i, y| {
+        let (a, b) = (&a[i * CHUNK..], &b[i * CHUNK..]);
+        for (o, (&u, &v)) in y.iter_mut().zip(a.iter().zip(b)) {
+            let s = u + v;
+            *o = if s > zero { s } else { zero };
+        }
+    });
     y
 }
 
 fn relu_mask<T: WithDType>(y: &[T], g: &[T]) -> Vec<T> {
     let zero = T::from_f64(0.0);
     let mut d = vec![zero; y.len()];
-    d.par_chunks_mut(CHUNK)
-        .zip(y.par_chunks(CHUNK).zip(g.par_chunks(CHUNK)))
-        .for_each(|(d, (y, g))| {
-            for (o, (&yv, &gv)) in d.iter_mut().zip(y.iter().zip(g)) {
-                *o = if yv > zero { gv } else { zero };
-            }
-        });
+    for_chunks_mut(&mut d, CHUNK, |i, d| {
+        let (y, g) = (&y[i * CHUNK..], &g[i * CHUNK..]);
+        for (o, (&yv, &gv)) in d.iter_mut().zip(y.iter().zip(g)) {
+            *o = if yv > zero { gv } else { zero };
+        }
+    });
     d
 }
 

@@ -14,3 +14,7 @@ pub use conv::{
 };
 pub use eltwise::add_relu_fused;
 pub use tconv::{conv_transpose_k_eq_s, TConvGeom};
+
+pub(crate) use conv::{slice, Elem, Epilogue};
+pub(crate) use scratch::Scratch;
+pub(crate) use tconv::fwd_into as tconv_fwd_into;

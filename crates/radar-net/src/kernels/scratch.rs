@@ -33,7 +33,7 @@ impl Pooled for f64 {
 }
 
 /// Buffers kept per thread (more are dropped on return).
-const KEEP: usize = 6;
+const KEEP: usize = 10;
 
 /// A scratch buffer of `len` elements (unspecified contents) returned to the pool on drop.
 pub(crate) struct Scratch<T: Pooled> {
@@ -91,5 +91,42 @@ impl<T: Pooled> Drop for Scratch<T> {
                 }
             }
         });
+    }
+}
+
+/// `f(i, chunk_i)` for the chunks of `len` elements of `data`, collected in order: on the
+/// rayon pool when it has several threads, else on the calling thread (no hand-off).
+pub(crate) fn map_chunks<T, R, F>(data: &[T], len: usize, f: F) -> Vec<R>
+where
+    T: Sync,
+    R: Send,
+    F: Fn(usize, &[T]) -> R + Sync + Send,
+{
+    use rayon::prelude::*;
+    if rayon::current_num_threads() > 1 {
+        data.par_chunks(len)
+            .enumerate()
+            .map(|(i, c)| f(i, c))
+            .collect()
+    } else {
+        data.chunks(len).enumerate().map(|(i, c)| f(i, c)).collect()
+    }
+}
+
+/// `f(i, chunk_i)` for the chunks of `len` elements of `out`, as [`map_chunks`].
+pub(crate) fn for_chunks_mut<T, F>(out: &mut [T], len: usize, f: F)
+where
+    T: Send,
+    F: Fn(usize, &mut [T]) + Sync + Send,
+{
+    use rayon::prelude::*;
+    if rayon::current_num_threads() > 1 {
+        out.par_chunks_mut(len)
+            .enumerate()
+            .for_each(|(i, c)| f(i, c));
+    } else {
+        for (i, c) in out.chunks_mut(len).enumerate() {
+            f(i, c);
+        }
     }
 }

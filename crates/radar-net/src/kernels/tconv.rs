@@ -2,8 +2,10 @@
 //! up-sampling): every output pixel receives exactly one kernel tap, so the op is one
 //! GEMM per image plus a pixel shuffle. Weight layout `(Ci, Co, s, s)` as in PyTorch.
 
+use super::conv::gather_rows;
 use super::conv::{dispatch2, slice};
 use super::gemm_util::{matmul, outer_parallelism, View};
+use super::scratch::{Pooled, Scratch};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use gemm::Parallelism;
@@ -135,6 +137,43 @@ pub(crate) fn fwd<T: WithDType>(g: &TConvGeom, x: &[T], w: &[T]) -> Vec<T> {
         scatter(g, y, ob);
     });
     out
+}
+
+/// Inference forward into `out` (every element written) with the bias added: one GEMM
+/// for the whole batch, then the pixel shuffle.
+pub(crate) fn fwd_into<T: Pooled>(g: &TConvGeom, x: &[T], w: &[T], bias: &[T], out: &mut [T]) {
+    let (m, hw, s) = (g.m(), g.hw(), g.s);
+    let n = g.b * hw;
+    let mut xg = Scratch::take(g.ci * n);
+    gather_rows(x, g.ci, hw, &mut xg);
+    let mut y = Scratch::take(m * n);
+    matmul(
+        m,
+        n,
+        g.ci,
+        &mut y,
+        false,
+        View::rm_t(w, m),
+        View::rm(&xg, n),
+        outer_parallelism(),
+    );
+    let wo = g.w * s;
+    for (b, ob) in out.chunks_exact_mut(g.out_img()).enumerate() {
+        for (co, plane) in ob.chunks_exact_mut(g.h * s * wo).enumerate() {
+            let bias = bias[co];
+            for a in 0..s {
+                for c in 0..s {
+                    let yrow = &y[((co * s + a) * s + c) * n + b * hw..][..hw];
+                    for i in 0..g.h {
+                        let orow = &mut plane[(i * s + a) * wo..(i * s + a + 1) * wo];
+                        for (j, &v) in yrow[i * g.w..(i + 1) * g.w].iter().enumerate() {
+                            orow[j * s + c] = v + bias;
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 pub(crate) fn bwd_input<T: WithDType>(g: &TConvGeom, dout: &[T], w: &[T]) -> Vec<T> {
