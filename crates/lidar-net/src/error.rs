@@ -22,14 +22,16 @@ pub enum LidarNetError {
         /// The ground level used.
         ground_z: f32,
     },
-    /// Every point above the ground lies beyond the quantiser's range.
+    /// Every point above the ground lies outside the quantiser's range.
     #[error(
-        "all {points} points above the ground lie beyond the quantiser range \
-         ({max_range_m} m horizontally, |z| ≤ {max_abs_z_m} m)"
+        "all {points} points above the ground lie outside the quantiser range \
+         ({min_range_m}–{max_range_m} m from the sensor, |z| ≤ {max_abs_z_m} m)"
     )]
     OutOfRange {
         /// Points above the ground.
         points: usize,
+        /// Nearest distance kept (no-return points lie at the sensor).
+        min_range_m: f32,
         /// Horizontal range limit.
         max_range_m: f32,
         /// Height limit.

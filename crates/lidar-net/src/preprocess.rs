@@ -9,8 +9,10 @@
 //! * a NaN / infinite coordinate: [`LidarNetError::NonFinitePoint`] (index of the first);
 //! * every point below the ground: [`LidarNetError::AllGround`];
 //! * points beyond the range (horizontal distance > `max_range_m` or |z| > `max_abs_z_m`)
-//!   are dropped and counted in [`VoxelCloud::dropped_out_of_range`]; when no point is
-//!   left: [`LidarNetError::OutOfRange`]. The limits keep every voxel index far inside
+//!   and the no-return points at the sensor (nearer than `min_range_m`, 0.1 m: Ouster
+//!   files store them as (0, 0, 0)) are dropped and counted in
+//!   [`VoxelCloud::dropped_out_of_range`]; when no point is left:
+//!   [`LidarNetError::OutOfRange`]. The limits keep every voxel index far inside
 //!   `i32` whatever the quantisation step.
 
 use std::f32::consts::PI;
@@ -132,6 +134,9 @@ pub struct PreprocessConfig {
     pub ground_z: f32,
     /// Quantiser.
     pub quantizer: QuantizerConfig,
+    /// Points nearer than this (3-D distance, metres) are dropped: the Ouster `.bin` files
+    /// store beams without a return as (0, 0, 0).
+    pub min_range_m: f32,
     /// Points farther than this horizontally are dropped (metres; Ouster OS1-64: 120 m).
     pub max_range_m: f32,
     /// Points with |z| above this are dropped (metres).
@@ -143,6 +148,7 @@ impl Default for PreprocessConfig {
         PreprocessConfig {
             ground_z: -0.9,
             quantizer: QuantizerConfig::default(),
+            min_range_m: 0.1,
             max_range_m: 120.0,
             max_abs_z_m: 30.0,
         }
@@ -157,6 +163,16 @@ impl PreprocessConfig {
                 "PreprocessConfig",
                 "ground_z",
                 format!("{} must be finite", self.ground_z),
+            ));
+        }
+        if !(self.min_range_m.is_finite()
+            && self.min_range_m >= 0.0
+            && self.min_range_m < self.max_range_m)
+        {
+            return Err(LidarNetError::config(
+                "PreprocessConfig",
+                "min_range_m",
+                format!("{} must be in [0, max_range_m)", self.min_range_m),
             ));
         }
         for (field, v) in [
@@ -259,16 +275,21 @@ pub fn remove_ground(points: &[[f32; 3]], ground_z: f32) -> Result<Vec<[f32; 3]>
 pub fn quantize(points: &[[f32; 3]], cfg: &PreprocessConfig) -> Result<VoxelCloud> {
     validate_points(points)?;
     let r2 = cfg.max_range_m * cfg.max_range_m;
+    let near2 = cfg.min_range_m * cfg.min_range_m;
     let (steps, map) = cfg.quantizer.space();
     let inside: Vec<[f32; 3]> = points
         .iter()
-        .filter(|p| p[0] * p[0] + p[1] * p[1] <= r2 && p[2].abs() <= cfg.max_abs_z_m)
+        .filter(|p| {
+            let h2 = p[0] * p[0] + p[1] * p[1];
+            h2 <= r2 && h2 + p[2] * p[2] >= near2 && p[2].abs() <= cfg.max_abs_z_m
+        })
         .map(|p| map(*p))
         .collect();
     let dropped = points.len() - inside.len();
     if inside.is_empty() {
         return Err(LidarNetError::OutOfRange {
             points: points.len(),
+            min_range_m: cfg.min_range_m,
             max_range_m: cfg.max_range_m,
             max_abs_z_m: cfg.max_abs_z_m,
         });

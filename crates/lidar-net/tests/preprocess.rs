@@ -64,11 +64,22 @@ fn bad_clouds_get_typed_errors() {
         "{err}"
     );
     assert!(err.to_string().contains("120"), "{err}");
-    // Partly beyond range: the far points are dropped and counted.
-    let mixed = vec![[500.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
+    // Partly beyond range: the far points and the no-return (0, 0, 0) points are dropped
+    // and counted.
+    let mixed = vec![
+        [500.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0],
+        [2.0, 0.0, 0.0],
+    ];
     let v = preprocess(&mixed, &cfg).unwrap();
-    assert_eq!(v.dropped_out_of_range, 1);
+    assert_eq!(v.dropped_out_of_range, 2);
     assert_eq!(v.len(), 2);
+    let zeros = vec![[0.0, 0.0, 0.0]; 5];
+    assert!(matches!(
+        preprocess(&zeros, &cfg),
+        Err(LidarNetError::OutOfRange { points: 5, .. })
+    ));
 }
 
 #[test]
