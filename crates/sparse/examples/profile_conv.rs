@@ -55,14 +55,26 @@ fn main() -> Result<()> {
     let t = Instant::now();
     map.backward_rules();
     let t_tr = t.elapsed().as_secs_f64() * 1e3;
-    let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, cin), &dev)?)?;
-    let w = Var::from_tensor(&Tensor::randn(0f32, 0.1, (k * k * k, cin, cout), &dev)?)?;
+    // PROFILE_GRAD=x|w restricts the backward to one gradient
+    let only = std::env::var("PROFILE_GRAD").unwrap_or_default();
+    let xt = Tensor::randn(0f32, 1.0, (n, cin), &dev)?;
+    let wt = Tensor::randn(0f32, 0.1, (k * k * k, cin, cout), &dev)?;
+    let x = if only == "w" {
+        xt.detach()
+    } else {
+        Var::from_tensor(&xt)?.as_tensor().clone()
+    };
+    let w = if only == "x" {
+        wt.detach()
+    } else {
+        Var::from_tensor(&wt)?.as_tensor().clone()
+    };
     let g = Tensor::randn(0f32, 1.0, (out.len(), cout), &dev)?;
     let mut tf = Vec::new();
     let mut tb = Vec::new();
     for _ in 0..reps {
         let (t, c) = (Instant::now(), cpu_ns());
-        let y = sparse_conv(x.as_tensor(), w.as_tensor(), &map)?;
+        let y = sparse_conv(&x, &w, &map)?;
         tf.push((t.elapsed().as_secs_f64() * 1e3, (cpu_ns() - c) as f64 / 1e6));
         let loss = (y * &g)?.sum_all()?;
         let (t, c) = (Instant::now(), cpu_ns());

@@ -311,8 +311,11 @@ pub(crate) fn conv_rules(
     y
 }
 
+/// Input channels per weight-gradient register tile.
+const WG_ROWS: usize = 4;
+
 /// Weight-gradient register tile: `part[ci0 + r, col0 ..] += Σ_pairs x[i, ci0 + r] · dy[o, col0 ..]`
-/// for 8 input channels × `NT` 16-lane vectors, reading rows straight from `x` / `dy`.
+/// for `WG_ROWS` input channels × `NT` 16-lane vectors, reading rows straight from `x` / `dy`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn wgrad_tile<const NT: usize>(
@@ -327,16 +330,19 @@ fn wgrad_tile<const NT: usize>(
     outs: &[u32],
 ) {
     let width = NT * 16;
-    let mut acc = [[[0f32; 16]; NT]; 8];
+    let mut acc = [[[0f32; 16]; NT]; WG_ROWS];
     for (&i, &o) in ins.iter().zip(outs) {
         let (i, o) = (i as usize, o as usize);
-        let xr = &x[i * cin + ci0..i * cin + ci0 + 8];
+        let xr: &[f32; WG_ROWS] = x[i * cin + ci0..i * cin + ci0 + WG_ROWS]
+            .try_into()
+            .unwrap_or(&[0.0; WG_ROWS]);
         let dr = &dy[o * cout + col0..o * cout + col0 + width];
-        for r in 0..8 {
-            let xv = xr[r];
-            for t in 0..NT {
-                for l in 0..16 {
-                    acc[r][t][l] = fma(xv, dr[t * 16 + l], acc[r][t][l]);
+        let dv: [[f32; 16]; NT] =
+            std::array::from_fn(|t| dr[t * 16..t * 16 + 16].try_into().unwrap_or([0.0; 16]));
+        for (a, &xv) in acc.iter_mut().zip(xr) {
+            for (at, dt) in a.iter_mut().zip(&dv) {
+                for (al, &dl) in at.iter_mut().zip(dt) {
+                    *al = fma(xv, dl, *al);
                 }
             }
         }
@@ -351,7 +357,7 @@ fn wgrad_tile<const NT: usize>(
     }
 }
 
-/// [`wgrad_tile`] over the whole `cin × cout` block (`cin % 8 == 0`, `cout % 16 == 0`).
+/// [`wgrad_tile`] over the whole `cin × cout` block (`cin % 4 == 0`, `cout % 16 == 0`).
 fn wgrad_direct(
     part: &mut [f32],
     x: &[f32],
@@ -361,7 +367,7 @@ fn wgrad_direct(
     ins: &[u32],
     outs: &[u32],
 ) {
-    for ci0 in (0..cin).step_by(8) {
+    for ci0 in (0..cin).step_by(WG_ROWS) {
         let mut col0 = 0;
         while col0 < cout {
             if cout - col0 >= 32 {
@@ -430,7 +436,7 @@ pub(crate) fn conv_weight_grad(
                     );
                 } else {
                     let s = rb.starts[k];
-                    if cin % 8 == 0 && cout % 16 == 0 {
+                    if cin % WG_ROWS == 0 && cout % 16 == 0 {
                         // sub-chunks keep the rows re-read per channel group in cache
                         let mut lo = a;
                         while lo < b {
