@@ -357,7 +357,7 @@ impl<T: WithDType> Epilogue<'_, T> {
         }
     }
 
-    fn is_none(&self) -> bool {
+    pub fn is_none(&self) -> bool {
         self.affine.is_none() && self.residual.is_none() && !self.relu
     }
 
@@ -366,31 +366,42 @@ impl<T: WithDType> Epilogue<'_, T> {
         if self.is_none() {
             return;
         }
-        let zero = T::from_f64(0.0);
         let n = out.len();
-        let res = self.residual.map(|r| &r[img * n..(img + 1) * n]);
         for (c, plane) in out.chunks_exact_mut(npix).enumerate() {
-            let (a, b) = match self.affine {
-                Some((sc, sh)) => (sc[c], sh[c]),
-                None => (T::from_f64(1.0), zero),
-            };
-            match res {
-                Some(r) => {
-                    for (o, &v) in plane.iter_mut().zip(&r[c * npix..(c + 1) * npix]) {
-                        *o = *o * a + b + v;
-                    }
-                }
-                None => {
-                    for o in plane.iter_mut() {
-                        *o = *o * a + b;
-                    }
+            let res = self.residual.map(|r| &r[img * n + c * npix..][..npix]);
+            self.apply_row(c, res, plane);
+        }
+    }
+
+    /// In place on one row of output channel `c`.
+    #[inline]
+    pub fn apply_row(&self, c: usize, res: Option<&[T]>, row: &mut [T]) {
+        let zero = T::from_f64(0.0);
+        let (a, b) = match self.affine {
+            Some((sc, sh)) => (sc[c], sh[c]),
+            None => (T::from_f64(1.0), zero),
+        };
+        match (res, self.relu) {
+            (Some(r), true) => {
+                for (o, &v) in row.iter_mut().zip(r) {
+                    let t = *o * a + b + v;
+                    *o = if t > zero { t } else { zero };
                 }
             }
-            if self.relu {
-                for o in plane.iter_mut() {
-                    if *o < zero {
-                        *o = zero;
-                    }
+            (Some(r), false) => {
+                for (o, &v) in row.iter_mut().zip(r) {
+                    *o = *o * a + b + v;
+                }
+            }
+            (None, true) => {
+                for o in row.iter_mut() {
+                    let t = *o * a + b;
+                    *o = if t > zero { t } else { zero };
+                }
+            }
+            (None, false) => {
+                for o in row.iter_mut() {
+                    *o = *o * a + b;
                 }
             }
         }

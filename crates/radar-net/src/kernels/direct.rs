@@ -232,8 +232,9 @@ mod avx512 {
     }
 }
 
-/// Forward of one image into `out` (`Co × Ho·Wo`); the channel tiles in parallel when
-/// `par`.
+/// Forward of image `img` of the batch into `out` (`Co × Ho·Wo`) with `epi`; the channel
+/// tiles in parallel when `par`.
+#[allow(clippy::too_many_arguments)]
 fn fwd_image(
     g: &CylConvGeom,
     f: &Flat,
@@ -242,6 +243,8 @@ fn fwd_image(
     x: &[f32],
     out: &mut [f32],
     par: bool,
+    img: usize,
+    epi: &Epilogue<'_, f32>,
 ) {
     let kd = g.kdim();
     let mut ph = Scratch::<f32>::take(f.len);
@@ -276,12 +279,19 @@ fn fwd_image(
             tile(t, yt);
         }
     }
+    // compaction of the flat grid, with the epilogue applied on the way
     let npix = g.npix();
+    let no = g.co * npix;
     for c in 0..g.co {
         let src = &y[c * f.npad..];
         let dst = &mut out[c * npix..(c + 1) * npix];
         for (oh, d) in dst.chunks_exact_mut(g.wo).enumerate() {
             d.copy_from_slice(&src[oh * f.wq..oh * f.wq + g.wo]);
+            if !epi.is_none() {
+                let at = img * no + c * npix + oh * g.wo;
+                let res = epi.residual.map(|r| &r[at..at + g.wo]);
+                epi.apply_row(c, res, d);
+            }
         }
     }
 }
@@ -298,20 +308,18 @@ pub(crate) fn fwd_into(
     let f = Flat::new(g);
     let offs = f.offsets(g);
     let wpk = pack_weights(g.co, g.kdim(), w);
-    let (ni, no, npix) = (g.ci * g.h * g.w, g.co * g.npix(), g.npix());
+    let (ni, no) = (g.ci * g.h * g.w, g.co * g.npix());
     let nt = rayon::current_num_threads();
     if g.b >= nt && nt > 1 {
         out.par_chunks_mut(no)
             .zip(x.par_chunks(ni))
             .enumerate()
             .for_each(|(i, (o, xb))| {
-                fwd_image(g, &f, &offs, &wpk, xb, o, false);
-                epi.apply(i, npix, o);
+                fwd_image(g, &f, &offs, &wpk, xb, o, false, i, epi);
             });
     } else {
         for (i, (o, xb)) in out.chunks_mut(no).zip(x.chunks(ni)).enumerate() {
-            fwd_image(g, &f, &offs, &wpk, xb, o, nt > 1);
-            epi.apply(i, npix, o);
+            fwd_image(g, &f, &offs, &wpk, xb, o, nt > 1, i, epi);
         }
     }
 }
