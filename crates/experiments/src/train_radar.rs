@@ -328,6 +328,9 @@ pub struct TrainRadarReport {
     pub sets: Vec<EvaluationReport>,
 }
 
+/// Training images whose local descriptors initialise the NetVLAD centroids.
+const NETVLAD_INIT_IMAGES: usize = 64;
+
 /// File names inside a run folder.
 pub const CONFIG_FILE: &str = "config.toml";
 /// Metrics, one JSON line per epoch.
@@ -394,6 +397,9 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
 
     // Model.
     let encoder = RadarEncoder::new(cfg, cfg.train.seed)?;
+    if resume.is_none() {
+        encoder.init_netvlad_from_data(&train_source, NETVLAD_INIT_IMAGES, cfg.train.seed)?;
+    }
     // Models of earlier runs evaluated beside this one (checked before training).
     let mut others = Vec::new();
     for dir in &req.with_runs {
@@ -757,15 +763,13 @@ impl RadarEncoder {
                     centroids = Some(var.clone());
                     Some(v)
                 }
-                [_, fan_in] | [fan_in] if name.starts_with("projection.") => {
-                    let fan_in = if dims.len() == 2 {
-                        *fan_in
-                    } else {
-                        enc.vgg_projection_fan_in().unwrap_or(*fan_in)
-                    };
-                    let b = 1.0 / (fan_in as f64).sqrt();
+                [_, fan_in] if name == "projection.weight" => {
+                    let b = 1.0 / (*fan_in as f64).sqrt();
                     Some((0..n).map(|_| rng.random_range(-b..b) as f32).collect())
                 }
+                // A zero bias: a random one would dominate the tiny initial variation of
+                // the projected NetVLAD vectors and collapse every descriptor onto it.
+                [_] if name == "projection.bias" => Some(vec![0.0; n]),
                 _ => None,
             };
             if let Some(v) = values {
@@ -792,11 +796,137 @@ impl RadarEncoder {
         Ok(enc)
     }
 
-    fn vgg_projection_fan_in(&self) -> Option<usize> {
-        match &self.net {
-            RadarNet::Vgg(v) => Some(v.netvlad().output_dim()),
-            RadarNet::RadarLoc(_) => None,
+    /// NetVLAD's data-driven initialisation (VGG only; RadarLoc: nothing): the centroids
+    /// are k-means centres (10 Lloyd iterations from distinct random descriptors) of the
+    /// trunk's local descriptors of `images` training images (no augmentation, batch
+    /// statistics; the BN running statistics are restored afterwards), the assignment
+    /// sharpness α is NetVLAD's rule `−ln(0.01) / mean(d²₂ − d²₁)` over the two nearest
+    /// centroids of every descriptor, and the assignment is derived from both.
+    fn init_netvlad_from_data(&self, source: &RadarImages, images: usize, seed: u64) -> Result<()> {
+        let RadarNet::Vgg(vgg) = &self.net else {
+            return Ok(());
+        };
+        let me = radarloc_metric::MetricError::from;
+        let n = source.readings.len();
+        let count = images.min(n);
+        if count == 0 {
+            return Ok(());
         }
+        let idx: Vec<usize> = (0..count).map(|i| i * n / count).collect();
+        let x = source.load_batch(&idx, None)?;
+        let vars = self.variables();
+        let mut saved = Vec::new();
+        for (name, v) in &vars {
+            if is_buffer(name) {
+                saved.push((v.clone(), v.as_tensor().copy().map_err(me)?));
+            }
+        }
+        let f = candle_core::ModuleT::forward_t(vgg.trunk(), &x, true).map_err(me)?;
+        for (v, t) in &saved {
+            v.set(t).map_err(me)?;
+        }
+        let (b, d, h, w) = f.dims4().map_err(me)?;
+        let mut xs = f
+            .reshape((b, d, h * w))
+            .and_then(|t| t.transpose(1, 2))
+            .and_then(|t| t.contiguous())
+            .and_then(|t| t.reshape((b * h * w, d)))
+            .map_err(me)?;
+        if vgg.config().normalize_input {
+            xs = radarloc_radar_net::netvlad::l2_normalize(&xs, 1).map_err(me)?;
+        }
+        let data: Vec<f32> = xs.flatten_all().and_then(|t| t.to_vec1()).map_err(me)?;
+        let k = vgg.config().clusters;
+        let rows = b * h * w;
+        if rows < k {
+            log::warn!(
+                "VGG-16/NetVLAD: {rows} local descriptors for {k} clusters, keeping the random centroids"
+            );
+            return Ok(());
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(98);
+        let row = |i: usize| &data[i * d..(i + 1) * d];
+        let mut picked: Vec<usize> = Vec::with_capacity(k);
+        while picked.len() < k {
+            let i = rng.random_range(0..rows);
+            if !picked.contains(&i) {
+                picked.push(i);
+            }
+        }
+        let mut c: Vec<f32> = picked.iter().flat_map(|&i| row(i).to_vec()).collect();
+        let d2 = |a: &[f32], b: &[f32]| -> f64 {
+            a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum()
+        };
+        let nearest_two = |c: &[f32], x: &[f32]| -> (usize, f64, f64) {
+            let (mut best, mut d1, mut dd2) = (0, f64::INFINITY, f64::INFINITY);
+            for j in 0..k {
+                let dist = d2(&c[j * d..(j + 1) * d], x);
+                if dist < d1 {
+                    dd2 = d1;
+                    d1 = dist;
+                    best = j;
+                } else if dist < dd2 {
+                    dd2 = dist;
+                }
+            }
+            (best, d1, dd2)
+        };
+        for _ in 0..10 {
+            let assign: Vec<usize> = (0..rows)
+                .into_par_iter()
+                .map(|i| nearest_two(&c, row(i)).0)
+                .collect();
+            let mut sum = vec![0.0f64; k * d];
+            let mut cnt = vec![0usize; k];
+            for (i, &j) in assign.iter().enumerate() {
+                cnt[j] += 1;
+                for (s, v) in sum[j * d..(j + 1) * d].iter_mut().zip(row(i)) {
+                    *s += f64::from(*v);
+                }
+            }
+            for j in 0..k {
+                if cnt[j] > 0 {
+                    for (cv, s) in c[j * d..(j + 1) * d]
+                        .iter_mut()
+                        .zip(&sum[j * d..(j + 1) * d])
+                    {
+                        *cv = (*s / cnt[j] as f64) as f32;
+                    }
+                }
+            }
+        }
+        let gaps: Vec<f64> = (0..rows)
+            .into_par_iter()
+            .map(|i| {
+                let (_, a, b) = nearest_two(&c, row(i));
+                b - a
+            })
+            .collect();
+        let mean_gap = gaps.iter().sum::<f64>() / rows as f64;
+        let alpha = if mean_gap > 1e-12 && k > 1 {
+            -(0.01f64).ln() / mean_gap
+        } else {
+            vgg.config().assignment_alpha
+        };
+        let ct = Tensor::from_vec(c, (k, d), &Device::Cpu).map_err(me)?;
+        let (wt, bt) = NetVlad::assignment_from_centroids(&ct, alpha).map_err(me)?;
+        for (name, value) in [
+            ("netvlad.centroids", ct),
+            ("netvlad.conv.weight", wt),
+            ("netvlad.conv.bias", bt),
+        ] {
+            let var = vars
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, v)| v)
+                .ok_or_else(|| ExperimentError::Invalid(format!("VGG-16/NetVLAD has no {name}")))?;
+            var.set(&value).map_err(me)?;
+        }
+        log::info!(
+            "VGG-16/NetVLAD: {k} centroids from {rows} local descriptors of {count} training images, α = {alpha:.1}"
+        );
+        Ok(())
     }
 
     /// A trained model of an earlier run: its resolved `config.toml` and its
