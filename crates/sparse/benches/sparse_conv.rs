@@ -6,7 +6,8 @@
 //! Criterion measures every case; a summary then times them again in interleaved rounds and
 //! prints medians, GFLOP/s from our kernel-map pair counts, and the ratio to spconv's figures
 //! read from `../shared/peers/spconv-cpu.md` (ratio < 1 = faster than spconv).
-//! `SPARSE_BENCH_SUMMARY_ONLY=1` skips criterion; `SPARSE_BENCH_ROUNDS` sets the rounds.
+//! `SPARSE_BENCH_SUMMARY_ONLY=1` skips criterion; `SPARSE_BENCH_ROUNDS` sets the rounds;
+//! `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases.
 
 mod trunk;
 
@@ -317,7 +318,10 @@ fn main() -> Result<()> {
         eprintln!("skipping: {} not found", peers_dir().display());
         return Ok(());
     }
-    let cases = cases().context("building the benchmark cases")?;
+    let mut cases = cases().context("building the benchmark cases")?;
+    if let Ok(f) = std::env::var("SPARSE_BENCH_FILTER") {
+        cases.retain(|c| c.label.contains(&f));
+    }
     if std::env::var_os("SPARSE_BENCH_SUMMARY_ONLY").is_none() {
         let mut c = Criterion::default()
             .sample_size(10)

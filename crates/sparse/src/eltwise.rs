@@ -38,21 +38,25 @@ pub(crate) fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> 
     }
 }
 
+fn widen(v: Vec<f32>) -> Vec<f64> {
+    v.into_iter().map(f64::from).collect()
+}
+
 /// Per-channel mean and biased variance of an `(N, C)` matrix (f64 accumulation).
 pub(crate) fn channel_stats(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
     let n = x.len().checked_div(c).unwrap_or(0);
     let (s, q) = x
         .par_chunks(ROWS * c.max(1))
         .map(|ch| {
-            let (mut s, mut q) = (vec![0f64; c], vec![0f64; c]);
+            // f32 within a chunk of ROWS rows (vectorises), f64 across chunks
+            let (mut s, mut q) = (vec![0f32; c], vec![0f32; c]);
             for row in ch.chunks_exact(c) {
                 for ((s, q), &v) in s.iter_mut().zip(q.iter_mut()).zip(row) {
-                    let v = f64::from(v);
                     *s += v;
                     *q += v * v;
                 }
             }
-            (s, q)
+            (widen(s), widen(q))
         })
         .reduce(
             || (vec![0f64; c], vec![0f64; c]),
@@ -203,19 +207,19 @@ impl CustomOp3 for BatchNormBwd {
             .zip(y.par_chunks(ROWS * c.max(1)))
             .zip(dy.par_chunks(ROWS * c.max(1)))
             .map(|((xc, yc), gc)| {
-                let (mut a, mut b) = (vec![0f64; c], vec![0f64; c]);
+                let (mut a, mut b) = (vec![0f32; c], vec![0f32; c]);
                 for ((xr, yr), gr) in xc
                     .chunks_exact(c)
                     .zip(yc.chunks_exact(c))
                     .zip(gc.chunks_exact(c))
                 {
                     for j in 0..c {
-                        let g = f64::from(masked(yr[j], gr[j]));
+                        let g = masked(yr[j], gr[j]);
                         a[j] += g;
-                        b[j] += g * f64::from((xr[j] - mean[j]) * inv[j]);
+                        b[j] += g * ((xr[j] - mean[j]) * inv[j]);
                     }
                 }
-                (a, b)
+                (widen(a), widen(b))
             })
             .reduce(
                 || (vec![0f64; c], vec![0f64; c]),
