@@ -17,6 +17,29 @@ fn dims4(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
     }
 }
 
+/// `(Σ_i f(i).0, Σ_i f(i).1)` for `i < n` with eight independent accumulators per sum (a
+/// single running f64 sum is latency-bound).
+#[inline]
+fn sum2(n: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
+    const L: usize = 8;
+    let (mut s, mut t) = ([0f64; L], [0f64; L]);
+    let full = n / L * L;
+    for i0 in (0..full).step_by(L) {
+        for j in 0..L {
+            let (a, b) = f(i0 + j);
+            s[j] += a;
+            t[j] += b;
+        }
+    }
+    let (mut s0, mut t0): (f64, f64) = (s.iter().sum(), t.iter().sum());
+    for i in full..n {
+        let (a, b) = f(i);
+        s0 += a;
+        t0 += b;
+    }
+    (s0, t0)
+}
+
 /// Per-channel sums `(Σ f(plane values))` over all planes of a channel.
 fn channel_sums<T: WithDType>(
     x: &[T],
@@ -44,13 +67,14 @@ impl CustomOp1 for ChannelStats {
         let (b, c, hw) = dims4(l, self.name())?;
         let n = (b * hw) as f64;
         fn run<T: WithDType>(x: &[T], c: usize, hw: usize, n: f64) -> Vec<T> {
-            let mean: Vec<f64> = channel_sums(x, c, hw, |_, p| p.iter().map(|v| v.to_f64()).sum())
-                .iter()
-                .map(|s| s / n)
-                .collect();
+            let mean: Vec<f64> =
+                channel_sums(x, c, hw, |_, p| sum2(p.len(), |i| (p[i].to_f64(), 0.0)).0)
+                    .iter()
+                    .map(|s| s / n)
+                    .collect();
             let var = channel_sums(x, c, hw, |ch, p| {
                 let m = mean[ch];
-                p.iter().map(|v| (v.to_f64() - m).powi(2)).sum()
+                sum2(p.len(), |i| ((p[i].to_f64() - m).powi(2), 0.0)).0
             });
             mean.iter()
                 .chain(var.iter().map(|v| v / n).collect::<Vec<_>>().iter())
@@ -243,14 +267,10 @@ impl BnBwd {
                 let per: Vec<(f64, f64)> = map_chunks(x, hw, |i, _| {
                     let (xp, yp, gp) = plane(i);
                     let (m, is) = (self.op.mean[i % c], self.op.invstd[i % c]);
-                    let mut s0 = 0.0;
-                    let mut s1 = 0.0;
-                    for ((&xv, &yv), &g) in xp.iter().zip(yp).zip(gp) {
-                        let d = masked(yv, g);
-                        s0 += d;
-                        s1 += d * (xv.to_f64() - m) * is;
-                    }
-                    (s0, s1)
+                    sum2(xp.len(), |j| {
+                        let d = masked(yp[j], gp[j]);
+                        (d, d * (xp[j].to_f64() - m) * is)
+                    })
                 });
                 let mut out = vec![0.0; 2 * c];
                 for (i, (s0, s1)) in per.iter().enumerate() {

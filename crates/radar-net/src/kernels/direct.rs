@@ -189,11 +189,12 @@ mod avx512 {
         }
     }
 
-    /// `acc[j][i] += Σ_n d[j·ldd + n] · x[offs[i] + n]` over `n < len` (a multiple of 16)
-    /// for `j < CT`, `i < 4`.
+    /// `acc[j][i][lane] += Σ_{n ≡ lane} d[j·ldd + n] · x[offs[i] + n]` over `n < len` (a
+    /// multiple of 16) for `j < CT`, `i < 4`: `acc` holds `CT · 4` vectors of 16 lanes.
     ///
     /// # Safety
-    /// AVX-512F must be available; all reads must be in bounds.
+    /// AVX-512F must be available; all reads must be in bounds and `acc` must hold
+    /// `CT · 4 · 16` values.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn bwdw_tile(
         d: *const f32,
@@ -201,12 +202,17 @@ mod avx512 {
         x: *const f32,
         offs: [usize; 4],
         len: usize,
-        acc: &mut [[f32; 4]; CT],
+        acc: *mut f32,
     ) {
         // SAFETY: the caller upholds this function's contract (see above).
         unsafe {
             let z = _mm512_setzero_ps();
             let mut a = [[z; 4]; CT];
+            for (j, aj) in a.iter_mut().enumerate() {
+                for (i, v) in aj.iter_mut().enumerate() {
+                    *v = _mm512_loadu_ps(acc.add((j * 4 + i) * 16));
+                }
+            }
             let mut n = 0;
             while n < len {
                 let xv = [
@@ -225,7 +231,7 @@ mod avx512 {
             }
             for (j, aj) in a.iter().enumerate() {
                 for (i, v) in aj.iter().enumerate() {
-                    acc[j][i] += _mm512_reduce_add_ps(*v);
+                    _mm512_storeu_ps(acc.add((j * 4 + i) * 16), *v);
                 }
             }
         }
@@ -353,38 +359,54 @@ pub(crate) fn bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
             }
         }
         let last = *offs.last().unwrap_or(&0);
-        for t in 0..tiles {
-            for q in 0..taps4 {
-                let mut o4 = [last; 4];
-                for (i, o) in o4.iter_mut().enumerate() {
-                    if let Some(&v) = offs.get(q * 4 + i) {
-                        *o = v;
+        let quad = |q: usize| {
+            let mut o4 = [last; 4];
+            for (i, o) in o4.iter_mut().enumerate() {
+                if let Some(&v) = offs.get(q * 4 + i) {
+                    *o = v;
+                }
+            }
+            o4
+        };
+        // vector accumulators [tile][quad][CT][4][16], the flat grid in chunks of `NB`
+        // so that the chunk's rows of `d` and `ph` stay in L1/L2 across tiles and quads
+        const NB: usize = 512;
+        let block = CT * 4 * 16;
+        let mut accv = Scratch::<f32>::zeroed(tiles * taps4 * block);
+        for n0 in (0..f.npad).step_by(NB) {
+            let len = NB.min(f.npad - n0);
+            for t in 0..tiles {
+                for q in 0..taps4 {
+                    // SAFETY: `available()` was checked by the caller; the reads
+                    // `ph[o4[i] + n]` for `n < npad` stay inside `Flat::len`,
+                    // `d[(t·CT + j)·npad + n]` inside `tiles · CT · npad`, and the
+                    // accumulator block inside `accv`.
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        avx512::bwdw_tile(
+                            d.as_ptr().add(t * CT * f.npad + n0),
+                            f.npad,
+                            ph.as_ptr().add(n0),
+                            quad(q),
+                            len,
+                            accv.as_mut_ptr().add((t * taps4 + q) * block),
+                        );
                     }
                 }
-                let mut acc = [[0f32; 4]; CT];
-                // SAFETY: `available()` was checked by the caller; the reads
-                // `ph[o4[i] + n]` for `n < npad` stay inside `Flat::len`, and
-                // `d[(t·CT + j)·npad + n]` inside `tiles · CT · npad`.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    avx512::bwdw_tile(
-                        d.as_ptr().add(t * CT * f.npad),
-                        f.npad,
-                        ph.as_ptr(),
-                        o4,
-                        f.npad,
-                        &mut acc,
-                    );
-                }
-                for (j, a) in acc.iter().enumerate() {
+            }
+        }
+        for t in 0..tiles {
+            for q in 0..taps4 {
+                let blk = &accv[(t * taps4 + q) * block..][..block];
+                for (j, lanes4) in blk.chunks_exact(4 * 16).enumerate() {
                     let c = t * CT + j;
                     if c >= g.co {
                         break;
                     }
-                    for (i, &v) in a.iter().enumerate() {
+                    for (i, lanes) in lanes4.chunks_exact(16).enumerate() {
                         let tap = q * 4 + i;
                         if tap < kd {
-                            dw[c * kd + tap] += f64::from(v);
+                            dw[c * kd + tap] += lanes.iter().map(|&v| f64::from(v)).sum::<f64>();
                         }
                     }
                 }
