@@ -22,7 +22,7 @@
 //! - **LiDAR** ([`lidar`]): Ouster OS1-64 (64 × 1024, ±16.6°, 120 m, 1.8 m high) by grid
 //!   ray casting, range noise and dropouts; optional Velodyne HDL-32E for RobotCar.
 //! - **Quirks kept on purpose**: one empty Ouster scan per sequence, a pose gap (a few
-//!   readings with no pose within 1 s), a stretch standing still.
+//!   readings with no pose within 1 s, during the stop), a stretch standing still.
 //!
 //! Entry point: [`generate`]; what was written is recorded in [`Manifest`] (`synth.json`).
 
@@ -46,7 +46,7 @@ use rayon::prelude::*;
 
 pub use config::{LidarConfig, Preset, RadarConfig, Scale, Sensors, SynthConfig};
 pub use error::{Result, SimError};
-pub use manifest::{Manifest, SequenceEntry, GENERATOR_VERSION, MANIFEST_FILE};
+pub use manifest::{config_fingerprint, Manifest, SequenceEntry, GENERATOR_VERSION, MANIFEST_FILE};
 
 use lidar::{LidarDay, LidarModel};
 use presets::{PresetSpec, Scene};
@@ -94,14 +94,14 @@ fn scale_params(scale: Scale) -> ScaleParams {
         },
         Scale::Small => ScaleParams {
             standstill_s: 5.0,
-            gap_s: 3.0,
+            gap_s: 2.4,
             lidar_stride: 20,
             stops_per_km: 0.4,
             uturn_s: 5.0,
         },
         Scale::Paper => ScaleParams {
             standstill_s: 20.0,
-            gap_s: 4.0,
+            gap_s: 2.4,
             lidar_stride: 1,
             stops_per_km: 1.5,
             uturn_s: 5.0,
@@ -129,8 +129,8 @@ pub fn day_plan(spec: &PresetSpec, len: f64, day: usize, scale: Scale, seed: u64
     let pieces = if day == 0 {
         vec![(0.0, len)]
     } else {
-        let s1 = 0.55 * len;
-        let s2 = (s1 + (0.08 * len).min(300.0)).min(len);
+        let s1 = spec.reverse.0 * len;
+        let s2 = (s1 + (spec.reverse.1 * len).min(400.0)).min(len);
         vec![(0.0, s2), (s2, s1), (s1, len)]
     };
     let mut stops = vec![Stop {
@@ -208,7 +208,14 @@ pub fn plan_sequence(scene: &Scene, day: usize, cfg: &SynthConfig) -> SequencePl
     } else {
         None
     };
-    let gap0 = t0 + (dur_ns as f64 * 0.62) as i64;
+    // The pose gap lies in the deliberate stand-still (GNSS outages at a stop): readings in
+    // its middle have no pose within 1 s, but the positions of the readings around it do
+    // not jump by the distance driven during the gap (a hole of tens of metres in the map).
+    let centre_s = timeline
+        .longest_standstill()
+        .map(|(a, b)| 0.5 * (a + b))
+        .unwrap_or(timeline.duration() * 0.62);
+    let gap0 = t0 + ((centre_s - 0.5 * sp.gap_s).max(0.0) * 1e9) as i64;
     let gap_ns = (gap0, gap0 + (sp.gap_s * 1e9) as i64);
     let pose_dt: i64 = if spec.preset.is_robotcar() {
         20_000_000
@@ -394,6 +401,7 @@ pub fn generate(cfg: &SynthConfig, out: &Path, progress: &dyn Progress) -> Resul
         seed: cfg.seed,
         presets: cfg.presets.clone(),
         sensors: cfg.sensors,
+        config_hash: manifest::config_fingerprint(cfg),
         sequences,
     };
     manifest.write(out)?;

@@ -8,8 +8,10 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Preset, Scale, Sensors, SynthConfig};
 use crate::error::{Result, SimError};
 
-/// Bumped whenever the generator's output changes for the same seed.
-pub const GENERATOR_VERSION: u32 = 1;
+/// Bumped whenever the generator's code changes its output for the same seed and config
+/// (version 2: calibrated worlds — Sejong new town and longer test stretch, open riverside,
+/// shorter pose gap).
+pub const GENERATOR_VERSION: u32 = 2;
 
 /// The manifest's file name.
 pub const MANIFEST_FILE: &str = "synth.json";
@@ -42,7 +44,34 @@ pub struct Manifest {
     pub seed: u64,
     pub presets: Vec<Preset>,
     pub sensors: Sensors,
+    /// [`config_fingerprint`] of the generating config: sensor model constants and preset
+    /// worlds. Empty in manifests written before it existed (they never match).
+    #[serde(default)]
+    pub config_hash: String,
     pub sequences: Vec<SequenceEntry>,
+}
+
+/// A stable fingerprint (FNV-1a 64, hex) of everything besides the code that fixes the
+/// generator's output: the radar and LiDAR model constants and every preset's world
+/// description (waypoints, zones and their layouts, scale spans, timing).
+pub fn config_fingerprint(cfg: &SynthConfig) -> String {
+    let mut h: u64 = 0xCBF2_9CE4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0100_0000_01B3);
+        }
+    };
+    eat(serde_json::to_string(&cfg.radar)
+        .unwrap_or_default()
+        .as_bytes());
+    eat(serde_json::to_string(&cfg.lidar)
+        .unwrap_or_default()
+        .as_bytes());
+    for p in Preset::ALL {
+        eat(format!("{:?}", crate::presets::spec(p)).as_bytes());
+    }
+    format!("{h:016x}")
 }
 
 impl Manifest {
@@ -74,18 +103,55 @@ impl Manifest {
         crate::writer::write_file(&path, text.as_bytes())
     }
 
-    /// Whether this dataset holds what `cfg` would generate (same version, scale and seed,
-    /// every requested preset and sensor present).
+    /// Whether this dataset holds what `cfg` would generate (same generator version, config
+    /// fingerprint, scale and seed, every requested preset and sensor present).
     pub fn satisfies(&self, cfg: &SynthConfig) -> bool {
-        let s = &self.sensors;
-        let w = &cfg.sensors;
-        self.version == GENERATOR_VERSION
-            && self.scale == cfg.scale
-            && self.seed == cfg.seed
-            && cfg.presets.iter().all(|p| self.presets.contains(p))
-            && (s.radar || !w.radar)
-            && (s.lidar || !w.lidar)
-            && (s.oxford_form || !w.oxford_form)
-            && (s.velodyne || !w.velodyne)
+        self.mismatch(cfg).is_none()
+    }
+
+    /// Why this dataset does not hold what `cfg` would generate (`None` when it does), in
+    /// words for a log line ("regenerating because ...").
+    pub fn mismatch(&self, cfg: &SynthConfig) -> Option<String> {
+        if self.version != GENERATOR_VERSION {
+            return Some(format!(
+                "it was written by generator version {}, this is version {GENERATOR_VERSION}",
+                self.version
+            ));
+        }
+        let want = config_fingerprint(cfg);
+        if self.config_hash != want {
+            return Some(format!(
+                "its sensor models / preset worlds differ (config fingerprint {:?}, now {want:?})",
+                self.config_hash
+            ));
+        }
+        if self.scale != cfg.scale {
+            return Some(format!(
+                "it holds scale {}, {} was requested",
+                self.scale.name(),
+                cfg.scale.name()
+            ));
+        }
+        if self.seed != cfg.seed {
+            return Some(format!(
+                "it was made with seed {}, {} was requested",
+                self.seed, cfg.seed
+            ));
+        }
+        if let Some(p) = cfg.presets.iter().find(|p| !self.presets.contains(p)) {
+            return Some(format!("preset {} is missing", p.name()));
+        }
+        let (s, w) = (&self.sensors, &cfg.sensors);
+        for (have, want, name) in [
+            (s.radar, w.radar, "radar"),
+            (s.lidar, w.lidar, "lidar"),
+            (s.oxford_form, w.oxford_form, "oxford"),
+            (s.velodyne, w.velodyne, "velodyne"),
+        ] {
+            if want && !have {
+                return Some(format!("sensor {name} is missing"));
+            }
+        }
+        None
     }
 }

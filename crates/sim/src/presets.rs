@@ -53,6 +53,8 @@ pub struct Layout {
     pub terrain: (u8, u8),
     /// Reflectivity added at the strongest terrain patches (vegetation, rubble).
     pub patches: f32,
+    /// Share of the patch pattern that changes from day to day (0 = all static).
+    pub patch_day: f32,
 }
 
 /// A preset's world description.
@@ -72,6 +74,9 @@ pub struct PresetSpec {
     pub water: Option<(f64, f64, f64)>,
     /// Bridges across the water every this many metres (0 = none).
     pub bridge_spacing: f64,
+    /// The query traversal's stretch in the opposite direction (other lane): where it
+    /// starts and how long it is, as fractions of the driven route (at most 400 m).
+    pub reverse: (f64, f64),
     /// Route part driven at `tiny` / `small` scale: (start, length) in metres.
     pub tiny: (f64, f64),
     pub small: (f64, f64),
@@ -107,6 +112,7 @@ fn urban() -> Layout {
         one_day_per_km: 3.0,
         terrain: (28, 28),
         patches: 100.0,
+        patch_day: 0.25,
     }
 }
 
@@ -134,6 +140,7 @@ fn suburban() -> Layout {
         one_day_per_km: 2.0,
         terrain: (30, 30),
         patches: 100.0,
+        patch_day: 0.25,
     }
 }
 
@@ -161,13 +168,14 @@ fn campus() -> Layout {
         one_day_per_km: 3.0,
         terrain: (30, 30),
         patches: 100.0,
+        patch_day: 0.25,
     }
 }
 
 fn river() -> Layout {
     Layout {
         road_half: 7.0,
-        building_prob: 0.08,
+        building_prob: 0.03,
         setback: (25.0, 40.0),
         frontage: (20.0, 20.0),
         depth: (12.0, 12.0),
@@ -175,19 +183,50 @@ fn river() -> Layout {
         gap: (130.0, 130.0),
         rows: 1,
         tree_spacing: (10.0, 10.0),
-        tree_prob: 0.95,
+        tree_prob: 1.0,
         regular: true,
         pole_spacing: 30.0,
-        fence_prob: 0.9,
+        fence_prob: 1.0,
         parking_prob: 0.0,
-        far_blocks_per_km: 10.0,
+        far_blocks_per_km: 3.0,
         far_range: (90.0, 190.0),
-        groves_per_km: 3.0,
+        groves_per_km: 1.0,
         side_road_spacing: (600.0, 900.0),
-        clutter_per_km: 2.0,
+        clutter_per_km: 1.0,
         one_day_per_km: 2.0,
-        terrain: (22, 18),
-        patches: 50.0,
+        terrain: (20, 12),
+        patches: 5.0,
+        patch_day: 0.6,
+    }
+}
+
+/// Sejong's new-town districts: wide roads lined by apartment slabs of nearly one size at
+/// nearly one spacing, regular street trees: varied but partly repetitive.
+fn newtown() -> Layout {
+    Layout {
+        road_half: 9.0,
+        building_prob: 0.85,
+        setback: (10.0, 11.0),
+        frontage: (30.0, 31.0),
+        depth: (15.0, 16.0),
+        height: (35.0, 60.0),
+        gap: (23.0, 25.0),
+        rows: 2,
+        tree_spacing: (9.0, 9.0),
+        tree_prob: 0.9,
+        regular: true,
+        pole_spacing: 30.0,
+        fence_prob: 0.5,
+        parking_prob: 0.2,
+        far_blocks_per_km: 80.0,
+        far_range: (40.0, 195.0),
+        groves_per_km: 3.0,
+        side_road_spacing: (200.0, 280.0),
+        clutter_per_km: 10.0,
+        one_day_per_km: 2.0,
+        terrain: (28, 24),
+        patches: 40.0,
+        patch_day: 0.4,
     }
 }
 
@@ -215,6 +254,7 @@ fn city() -> Layout {
         one_day_per_km: 4.0,
         terrain: (26, 26),
         patches: 100.0,
+        patch_day: 0.25,
     }
 }
 
@@ -228,12 +268,17 @@ pub fn spec(preset: Preset) -> PresetSpec {
     match preset {
         Preset::Sejong => {
             let mut zones = Vec::new();
-            // Alternating urban and suburban stretches.
+            // New town, suburban and urban stretches in turn.
             let mut s = 0.0;
             let mut k = 0;
             while s < 40_000.0 {
-                zones.push((s, if k % 2 == 0 { urban() } else { suburban() }));
-                s += if k % 2 == 0 { 1400.0 } else { 1100.0 };
+                let (layout, length) = match k % 3 {
+                    0 => (newtown(), 1400.0),
+                    1 => (suburban(), 1100.0),
+                    _ => (urban(), 1300.0),
+                };
+                zones.push((s, layout));
+                s += length;
                 k += 1;
             }
             PresetSpec {
@@ -261,8 +306,9 @@ pub fn spec(preset: Preset) -> PresetSpec {
                 zones,
                 water: None,
                 bridge_spacing: 0.0,
+                reverse: (0.25, 0.1),
                 tiny: (185.0, 35.0),
-                small: (700.0, 1400.0),
+                small: (150.0, 1700.0),
                 cruise: 10.0,
                 // 2019-08-20 05:43 UTC and 2019-08-22 06:11 UTC.
                 start_ns: [unix_ns(18_128, 5, 43, 0), unix_ns(18_130, 6, 11, 0)],
@@ -295,6 +341,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, campus())],
             water: None,
             bridge_spacing: 0.0,
+            reverse: (0.55, 0.03),
             tiny: (300.0, 35.0),
             small: (150.0, 500.0),
             cruise: 7.0,
@@ -322,6 +369,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, river())],
             water: Some((1.0, 0.0, 3050.0)),
             bridge_spacing: 950.0,
+            reverse: (0.55, 0.18),
             tiny: (300.0, 40.0),
             small: (150.0, 650.0),
             cruise: 11.0,
@@ -350,6 +398,7 @@ pub fn spec(preset: Preset) -> PresetSpec {
             zones: vec![(0.0, city())],
             water: None,
             bridge_spacing: 0.0,
+            reverse: (0.55, 0.08),
             tiny: (200.0, 35.0),
             small: (0.0, 500.0),
             cruise: 6.5,
@@ -461,9 +510,13 @@ fn obj(shape: Shape, material: Material, bottom: f64, top: f64, presence: Presen
     }
 }
 
+/// A tree; `scale` < 1 plants one of a regular row: all of one size.
 fn tree(out: &mut Vec<Object>, c: [f64; 2], rng: &mut ChaCha8Rng, scale: f64) {
-    let h = rng.random_range(5.0..10.0) * scale;
-    let r = rng.random_range(1.6..3.2) * scale;
+    let (h, r) = if scale < 1.0 {
+        (7.5 * scale, 2.4 * scale)
+    } else {
+        (rng.random_range(5.0..10.0), rng.random_range(1.6..3.2))
+    };
     out.push(obj(
         Shape::Disc {
             c: f32p(c),
@@ -1001,6 +1054,7 @@ pub fn objects_for_day(objects: &[Object], day: usize, seed: u64) -> Vec<Object>
 pub fn terrain(layout: &Layout, seed: u64, day: usize) -> impl Fn(f32, f32) -> u8 + Sync + '_ {
     let (base, spread) = layout.terrain;
     let patches = layout.patches;
+    let patch_day = layout.patch_day;
     let day_seed = seed ^ 0x5151_0000 ^ ((day as u64 + 1) << 20);
     move |x: f32, y: f32| {
         let coarse = value_noise(x / 8.0, y / 8.0, seed);
@@ -1010,8 +1064,8 @@ pub fn terrain(layout: &Layout, seed: u64, day: usize) -> impl Fn(f32, f32) -> u
             seed ^ 0x77,
         );
         // Patches of vegetation, rubble and uneven ground return strongly.
-        let patchy = 0.75 * value_noise(x / 5.0, y / 5.0, seed ^ 0x99)
-            + 0.25 * value_noise(x / 5.0, y / 5.0, day_seed);
+        let patchy = (1.0 - patch_day) * value_noise(x / 5.0, y / 5.0, seed ^ 0x99)
+            + patch_day * value_noise(x / 5.0, y / 5.0, day_seed);
         let patch = if patchy > 0.6 {
             (patchy - 0.6) / 0.4 * patches
         } else {

@@ -345,6 +345,27 @@ impl Timeline {
         Timeline { knots }
     }
 
+    /// The longest time span (seconds from time zero) during which the vehicle does not
+    /// move, if it ever stands still for more than one knot interval.
+    pub fn longest_standstill(&self) -> Option<(f64, f64)> {
+        let mut best: Option<(usize, usize)> = None;
+        let mut start = 0;
+        for i in 1..=self.knots.len() {
+            let moving = i == self.knots.len() || {
+                let (a, b) = (&self.knots[i - 1], &self.knots[i]);
+                (a.x - b.x).hypot(a.y - b.y) > 1e-9
+            };
+            if moving {
+                let run = (start, i - 1);
+                if run.1 > run.0 && best.is_none_or(|b| run.1 - run.0 > b.1 - b.0) {
+                    best = Some(run);
+                }
+                start = i;
+            }
+        }
+        best.map(|(a, b)| (a as f64 * TIMELINE_DT_S, b as f64 * TIMELINE_DT_S))
+    }
+
     /// Duration in seconds.
     pub fn duration(&self) -> f64 {
         (self.knots.len() - 1) as f64 * TIMELINE_DT_S
@@ -435,6 +456,19 @@ mod tests {
             }
         }
         assert!(longest as f64 * TIMELINE_DT_S > 9.0, "{longest}");
+        // ... and `longest_standstill` finds that very stop (at s = 50 m).
+        let (a, b) = tl.longest_standstill().unwrap();
+        assert!(
+            (b - a - longest as f64 * TIMELINE_DT_S).abs() < 1e-9,
+            "{a}..{b}"
+        );
+        let p = tl.pose(0.5 * (a + b));
+        let stop_x = r.at(50.0).0[0];
+        assert!(
+            (p.x - stop_x).abs() < 0.3 && (p.y + LANE_HALF_M).abs() < 1e-6,
+            "{p:?} vs stop at x = {stop_x}"
+        );
+        assert!(tl.pose(a - 1.0).x < p.x && tl.pose(b + 1.0).x > p.x);
         // Driving east in the right lane means y = -1.75.
         let east: Vec<&Pose2> = k.iter().filter(|p| p.x > 20.0 && p.x < 90.0).collect();
         assert!(east.iter().all(|p| (p.y + LANE_HALF_M).abs() < 1e-6));

@@ -36,10 +36,12 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
-/// Writes an 8-bit grey PNG.
+/// Writes an 8-bit grey PNG. Deflate by `fdeflate` (the png crate's `Fast` mode): on a
+/// noisy raw polar scan it is both smaller (634 KB vs 684 KB) and 4× faster (6 ms vs 28 ms)
+/// than zlib level 1 (`examples/png_levels.rs`).
 pub fn write_png_gray(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
     let mut buf = Vec::with_capacity(pixels.len() / 2);
-    PngEncoder::new_with_quality(&mut buf, CompressionType::Level(1), FilterType::Adaptive)
+    PngEncoder::new_with_quality(&mut buf, CompressionType::Fast, FilterType::Adaptive)
         .write_image(pixels, width, height, ExtendedColorType::L8)
         .map_err(|source| SimError::Png {
             path: path.to_path_buf(),
