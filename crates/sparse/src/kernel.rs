@@ -318,7 +318,7 @@ const WG_ROWS: usize = 4;
 /// for `WG_ROWS` input channels × `NT` 16-lane vectors, reading rows straight from `x` / `dy`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn wgrad_tile<const NT: usize>(
+fn wgrad_tile<const R: usize, const NT: usize>(
     part: &mut [f32],
     x: &[f32],
     cin: usize,
@@ -330,12 +330,12 @@ fn wgrad_tile<const NT: usize>(
     outs: &[u32],
 ) {
     let width = NT * 16;
-    let mut acc = [[[0f32; 16]; NT]; WG_ROWS];
+    let mut acc = [[[0f32; 16]; NT]; R];
     for (&i, &o) in ins.iter().zip(outs) {
         let (i, o) = (i as usize, o as usize);
-        let xr: &[f32; WG_ROWS] = x[i * cin + ci0..i * cin + ci0 + WG_ROWS]
+        let xr: &[f32; R] = x[i * cin + ci0..i * cin + ci0 + R]
             .try_into()
-            .unwrap_or(&[0.0; WG_ROWS]);
+            .unwrap_or(&[0.0; R]);
         let dr = &dy[o * cout + col0..o * cout + col0 + width];
         let dv: [[f32; 16]; NT] =
             std::array::from_fn(|t| dr[t * 16..t * 16 + 16].try_into().unwrap_or([0.0; 16]));
@@ -357,7 +357,8 @@ fn wgrad_tile<const NT: usize>(
     }
 }
 
-/// [`wgrad_tile`] over the whole `cin × cout` block (`cin % 4 == 0`, `cout % 16 == 0`).
+/// [`wgrad_tile`] over the whole `cin × cout` block (`cout % 16 == 0`): groups of
+/// `WG_ROWS` input channels, single channels for the rest (e.g. `cin = 1` of a first conv).
 fn wgrad_direct(
     part: &mut [f32],
     x: &[f32],
@@ -367,17 +368,25 @@ fn wgrad_direct(
     ins: &[u32],
     outs: &[u32],
 ) {
-    for ci0 in (0..cin).step_by(WG_ROWS) {
+    let mut ci0 = 0;
+    while ci0 < cin {
+        let four = cin - ci0 >= WG_ROWS;
         let mut col0 = 0;
         while col0 < cout {
-            if cout - col0 >= 32 {
-                wgrad_tile::<2>(part, x, cin, dy, cout, ci0, col0, ins, outs);
-                col0 += 32;
-            } else {
-                wgrad_tile::<1>(part, x, cin, dy, cout, ci0, col0, ins, outs);
-                col0 += 16;
+            let two = cout - col0 >= 32;
+            match (four, two) {
+                (true, true) => {
+                    wgrad_tile::<WG_ROWS, 2>(part, x, cin, dy, cout, ci0, col0, ins, outs)
+                }
+                (true, false) => {
+                    wgrad_tile::<WG_ROWS, 1>(part, x, cin, dy, cout, ci0, col0, ins, outs)
+                }
+                (false, true) => wgrad_tile::<1, 2>(part, x, cin, dy, cout, ci0, col0, ins, outs),
+                (false, false) => wgrad_tile::<1, 1>(part, x, cin, dy, cout, ci0, col0, ins, outs),
             }
+            col0 += if two { 32 } else { 16 };
         }
+        ci0 += if four { WG_ROWS } else { 1 };
     }
 }
 
@@ -436,7 +445,7 @@ pub(crate) fn conv_weight_grad(
                     );
                 } else {
                     let s = rb.starts[k];
-                    if cin % WG_ROWS == 0 && cout % 16 == 0 {
+                    if cout % 16 == 0 {
                         // sub-chunks keep the rows re-read per channel group in cache
                         let mut lo = a;
                         while lo < b {

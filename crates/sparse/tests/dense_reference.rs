@@ -398,7 +398,8 @@ fn transposed_matches_dense_onto_known_fine_set() -> Result<()> {
 #[test]
 fn vectorised_paths_match_dense() -> Result<()> {
     // channel counts that take the register-tiled kernels (C_out % 16 == 0 forward,
-    // C_in % 16 == 0 input gradient, C_in % 8 == 0 weight gradient) and their tails
+    // C_in % 16 == 0 input gradient, C_out % 16 == 0 weight gradient with 4-channel and
+    // single-channel tiles) and their tails
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let coords = random_coords(&mut rng, 2, 5, 0.3);
     for (k, s, cin, cout) in [
@@ -407,6 +408,8 @@ fn vectorised_paths_match_dense() -> Result<()> {
         (3, 1, 8, 80),
         (3, 2, 48, 64),
         (1, 1, 16, 16),
+        (5, 1, 1, 32),
+        (3, 1, 6, 16),
     ] {
         check_conv(
             coords.clone(),
