@@ -85,7 +85,7 @@ impl RadarLocConfig {
                 reason: reason.to_string(),
             })
         };
-        if self.conv0_kernel % 2 == 0 {
+        if self.conv0_kernel.is_multiple_of(2) {
             return bad("conv0_kernel", "must be odd (padding is kernel / 2)");
         }
         if self.conv0_stride == 0 {

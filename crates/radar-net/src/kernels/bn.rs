@@ -17,25 +17,29 @@ fn dims4(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
     }
 }
 
-/// `(Σ_i f(i).0, Σ_i f(i).1)` for `i < n` with eight independent accumulators per sum (a
-/// single running f64 sum is latency-bound).
+/// `(Σ f(x_i, y_i, z_i).0, Σ f(..).1)` over three equal-length slices, accumulated in `T`
+/// over 16 independent lanes (vectorisable; a single running sum is latency-bound), the
+/// lanes summed in f64.
 #[inline]
-fn sum2(n: usize, f: impl Fn(usize) -> (f64, f64)) -> (f64, f64) {
-    const L: usize = 8;
-    let (mut s, mut t) = ([0f64; L], [0f64; L]);
-    let full = n / L * L;
-    for i0 in (0..full).step_by(L) {
+fn lanes3<T: WithDType>(x: &[T], y: &[T], z: &[T], f: impl Fn(T, T, T) -> (T, T)) -> (f64, f64) {
+    const L: usize = 16;
+    let zero = T::from_f64(0.0);
+    let (mut s, mut t) = ([zero; L], [zero; L]);
+    let (xc, yc, zc) = (x.chunks_exact(L), y.chunks_exact(L), z.chunks_exact(L));
+    let (xr, yr, zr) = (xc.remainder(), yc.remainder(), zc.remainder());
+    for ((a, b), c) in xc.zip(yc).zip(zc) {
         for j in 0..L {
-            let (a, b) = f(i0 + j);
-            s[j] += a;
-            t[j] += b;
+            let (u, v) = f(a[j], b[j], c[j]);
+            s[j] += u;
+            t[j] += v;
         }
     }
-    let (mut s0, mut t0): (f64, f64) = (s.iter().sum(), t.iter().sum());
-    for i in full..n {
-        let (a, b) = f(i);
-        s0 += a;
-        t0 += b;
+    let mut s0: f64 = s.iter().map(|v| v.to_f64()).sum();
+    let mut t0: f64 = t.iter().map(|v| v.to_f64()).sum();
+    for ((&a, &b), &c) in xr.iter().zip(yr).zip(zr) {
+        let (u, v) = f(a, b, c);
+        s0 += u.to_f64();
+        t0 += v.to_f64();
     }
     (s0, t0)
 }
@@ -67,14 +71,15 @@ impl CustomOp1 for ChannelStats {
         let (b, c, hw) = dims4(l, self.name())?;
         let n = (b * hw) as f64;
         fn run<T: WithDType>(x: &[T], c: usize, hw: usize, n: f64) -> Vec<T> {
+            let zero = T::from_f64(0.0);
             let mean: Vec<f64> =
-                channel_sums(x, c, hw, |_, p| sum2(p.len(), |i| (p[i].to_f64(), 0.0)).0)
+                channel_sums(x, c, hw, |_, p| lanes3(p, p, p, |v, _, _| (v, zero)).0)
                     .iter()
                     .map(|s| s / n)
                     .collect();
             let var = channel_sums(x, c, hw, |ch, p| {
-                let m = mean[ch];
-                sum2(p.len(), |i| ((p[i].to_f64() - m).powi(2), 0.0)).0
+                let m = T::from_f64(mean[ch]);
+                lanes3(p, p, p, |v, _, _| ((v - m) * (v - m), zero)).0
             });
             mean.iter()
                 .chain(var.iter().map(|v| v / n).collect::<Vec<_>>().iter())
@@ -257,7 +262,6 @@ impl BnBwd {
     ) -> Vec<T> {
         let zero = T::from_f64(0.0);
         let relu = self.op.relu;
-        let masked = move |yv: T, g: T| if relu && yv <= zero { 0.0 } else { g.to_f64() };
         let plane = |i: usize| {
             let r = i * hw..(i + 1) * hw;
             (&x[r.clone()], &y[r.clone()], &dy[r])
@@ -267,10 +271,16 @@ impl BnBwd {
                 let per: Vec<(f64, f64)> = map_chunks(x, hw, |i, _| {
                     let (xp, yp, gp) = plane(i);
                     let (m, is) = (self.op.mean[i % c], self.op.invstd[i % c]);
-                    sum2(xp.len(), |j| {
-                        let d = masked(yp[j], gp[j]);
-                        (d, d * (xp[j].to_f64() - m) * is)
-                    })
+                    let mt = T::from_f64(m);
+                    let (s0, s1) = if relu {
+                        lanes3(xp, yp, gp, |xv, yv, g| {
+                            let d = if yv > zero { g } else { zero };
+                            (d, d * (xv - mt))
+                        })
+                    } else {
+                        lanes3(xp, yp, gp, |xv, _, g| (g, g * (xv - mt)))
+                    };
+                    (s0, s1 * is)
                 });
                 let mut out = vec![0.0; 2 * c];
                 for (i, (s0, s1)) in per.iter().enumerate() {
@@ -290,16 +300,20 @@ impl BnBwd {
                     let (xp, yp, gp) = plane(i);
                     let ch = i % c;
                     let (m, is) = (self.op.mean[ch], self.op.invstd[ch]);
-                    let k = gamma[ch] * is;
+                    let kt = T::from_f64(gamma[ch] * is);
                     if self.op.batch_stats {
+                        // dx = k (d - mean(d) - xhat · mean(d · xhat)), xhat = (x - m) · is
                         let (mdy, mdyx) = (sum_dy[ch] / n, sum_dy_xhat[ch] / n);
+                        let (mt, c0, c1) =
+                            (T::from_f64(m), T::from_f64(mdy), T::from_f64(is * mdyx));
                         for (o, ((&xv, &yv), &g)) in dxp.iter_mut().zip(xp.iter().zip(yp).zip(gp)) {
-                            let xhat = (xv.to_f64() - m) * is;
-                            *o = T::from_f64(k * (masked(yv, g) - mdy - xhat * mdyx));
+                            let d = if !relu || yv > zero { g } else { zero };
+                            *o = kt * (d - c0 - (xv - mt) * c1);
                         }
                     } else {
                         for (o, (&yv, &g)) in dxp.iter_mut().zip(yp.iter().zip(gp)) {
-                            *o = T::from_f64(k * masked(yv, g));
+                            let d = if !relu || yv > zero { g } else { zero };
+                            *o = kt * d;
                         }
                     }
                 });
