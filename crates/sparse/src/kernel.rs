@@ -77,6 +77,9 @@ fn matmul(
 #[inline]
 fn gather(dst: &mut Vec<f32>, src: &[f32], c: usize, idx: &[u32]) {
     dst.clear();
+    if c == 0 {
+        return;
+    }
     dst.resize(idx.len() * c, 0.0);
     if c % 16 == 0 {
         // fixed-size chunk copies inline to vector moves (no memcpy call per row)
@@ -235,13 +238,17 @@ pub(crate) fn conv_rules(
     let direct = cout % 16 == 0;
     // the direct kernel reads W_k row-major (cin × cout): transpose once per call if needed
     let wt_buf: Vec<f32>;
-    let (w, w_rs, w_cs) = if transpose_w && direct {
-        wt_buf = (0..rb.kvol)
-            .flat_map(|k| {
-                let wk_ = &w[k * wk..(k + 1) * wk];
-                (0..cin).flat_map(move |ci| (0..cout).map(move |co| wk_[co * cin + ci]))
-            })
-            .collect();
+    let (w, w_rs, w_cs) = if transpose_w && direct && wk > 0 {
+        let mut t = vec![0f32; rb.kvol * wk];
+        for (dst, src) in t.chunks_exact_mut(wk).zip(w.chunks_exact(wk)) {
+            // src is (cout × cin) row-major, dst its transpose (cin × cout)
+            for (co, srow) in src.chunks_exact(cin).enumerate() {
+                for (ci, &v) in srow.iter().enumerate() {
+                    dst[ci * cout + co] = v;
+                }
+            }
+        }
+        wt_buf = t;
         (wt_buf.as_slice(), cout, 1)
     } else if transpose_w {
         (w, 1, cin)

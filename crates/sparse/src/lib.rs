@@ -54,13 +54,21 @@
 //! (kx, ky) one hash lookup of the input column, then a merge along z — K² lookups per column
 //! instead of K³ per voxel — in parallel over column chunks. For every offset the map stores
 //! (input row, output row) pairs sorted by output row; the submanifold centre is an implicit
-//! identity (a plain GEMM). The conv runs gather → GEMM (`gemm` crate) → scatter-add per
-//! offset, with the *output rows partitioned into blocks*, one rayon task per block running
-//! all offsets: the scatter never races (spconv's CPU scatter does), and the block stays in
-//! cache. The input gradient is the same kernel over the map grouped by input row (built once
-//! on first use, cached in the map; for odd submanifold kernels it is the mirrored map) with
-//! transposed weights; the weight gradient sums per-chunk `Xᵀ · dY` partials per offset.
-//! f32 only.
+//! identity (a plain GEMM with the `gemm` crate). Every other offset runs gather → GEMM →
+//! scatter-add: with `C_out % 16 == 0` as one fused register-tiled micro-kernel (4 gathered
+//! rows × up to 64 output columns of FMAs, rows read straight from the feature matrix, the
+//! tile added into the output rows), otherwise as an explicit gather, a `gemm` call and a
+//! scatter. The *output rows are partitioned into blocks*, one rayon task per block running all
+//! offsets: the scatter never races (spconv's CPU scatter does), and the block stays in cache.
+//! The input gradient is the same kernel over the map grouped by input row (built once on
+//! first use and cached in the map; for odd submanifold kernels it is the mirrored map) with
+//! transposed weights; the weight gradient accumulates `x[i]ᵀ · dy[o]` per offset in register
+//! tiles (4 or 1 input channels × 16–32 output columns) over pair chunks, one partial per
+//! chunk, summed per offset. Batch norm (+ ReLU), add (+ ReLU) and ReLU are fused custom ops
+//! too, so a network's hot path avoids chains of candle element-wise ops. f32 only, CPU only.
+//!
+//! Speed against spconv 2.3.8 (CPU) on the peers' scans: `benches/sparse_conv.rs`, figures in
+//! the project's `BENCHMARKS.md`.
 //!
 //! # A `cuda` feature (not implemented: no GPU here)
 //!

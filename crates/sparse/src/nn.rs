@@ -275,7 +275,7 @@ impl SparseBatchNorm {
                 expected: format!("(N, {c})"),
             });
         }
-        if x.is_empty() && !train {
+        if c == 0 || (x.is_empty() && !train) {
             return Ok(x.clone());
         }
         if train && x.len() < 2 {

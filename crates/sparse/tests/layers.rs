@@ -268,3 +268,25 @@ fn fused_ops_gradients_match_candle_autograd() -> Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn zero_channel_tensors_do_not_panic() -> Result<()> {
+    let set = small_set()?;
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let x = SparseTensor::new(set, Tensor::zeros((5, 0), DType::F32, &Device::Cpu)?)?;
+    for (k, s, cout) in [(3, 1, 4), (2, 2, 3), (1, 1, 0), (3, 1, 16)] {
+        let conv = SparseConv3d::new(0, cout, k, s, false, vb.pp(format!("c{k}{s}{cout}")))?;
+        let y = conv.forward(&x)?;
+        assert_eq!(y.channels(), cout);
+        assert!(y
+            .feats()
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .all(|&v| v == 0.0));
+    }
+    let bn = SparseBatchNorm::new(0, vb.pp("bn"))?;
+    assert_eq!(bn.forward_t(&x, true)?.channels(), 0);
+    Ok(())
+}
