@@ -6,6 +6,8 @@
 #
 #   python3 -m venv /tmp/venv-peers && /tmp/venv-peers/bin/pip install numpy faiss-cpu
 #   bash benches/peers/run_retrieval_peers.sh      # PEERS_PYTHON, ROUNDS (default 3) override
+#   BENCH_BIN=target/release/deps/retrieval-<hash> bash ...   # run an already built bench
+#                                                  # binary (no cargo, no target-dir lock)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 py=${PEERS_PYTHON:-/tmp/venv-peers/bin/python}
@@ -13,19 +15,23 @@ target=${CARGO_TARGET_DIR:-$root/target}
 rounds=${ROUNDS:-3}
 export OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 MKL_NUM_THREADS=2
 
-(cd "$root" && cargo bench -p radarloc-retrieval --bench retrieval --no-run)
+bench() {
+  if [ -n "${BENCH_BIN:-}" ]; then (cd "$root" && "$BENCH_BIN" --bench --noplot "$1" >/dev/null)
+  else (cd "$root" && cargo bench -q -p radarloc-retrieval --bench retrieval -- --noplot "$1" >/dev/null); fi
+}
+[ -n "${BENCH_BIN:-}" ] || (cd "$root" && cargo bench -p radarloc-retrieval --bench retrieval --no-run)
 median_s() { "$py" -c 'import json,sys; print(json.load(open(sys.argv[1]))["median"]["point_estimate"]/1e9)' "$1"; }
 peer_s() { "$py" "$root/benches/peers/retrieval_peers.py" "$1" | "$py" -c 'import json,sys; print(json.loads(sys.stdin.readline())["seconds"])'; }
 
 knn_pairs=""; sc_pairs=""
 for round in $(seq "$rounds"); do
   f=$(peer_s knn)
-  (cd "$root" && cargo bench -q -p radarloc-retrieval --bench retrieval -- --noplot knn/ >/dev/null)
+  bench knn/
   r=$(median_s "$target/criterion/knn/6000x6000x256_k25/new/estimates.json")
   echo "round $round kNN 6000x6000x256 k=25: faiss $f s, rust $r s"
   knn_pairs="$knn_pairs $f:$r"
   n=$(peer_s scancontext)
-  (cd "$root" && cargo bench -q -p radarloc-retrieval --bench retrieval -- --noplot scancontext/ >/dev/null)
+  bench scancontext/
   s=$(median_s "$target/criterion/scancontext/2000x2000/new/estimates.json")
   echo "round $round ScanContext 2000x2000: numpy $n s, rust $s s"
   sc_pairs="$sc_pairs $n:$s"

@@ -317,14 +317,18 @@ impl DescriptorIndex {
             }
         }
 
-        let mut indices = Vec::with_capacity(nq * k);
-        let mut distances = Vec::with_capacity(nq * k);
+        // Per query: the candidates that may be in the true top k (or an exact scan when
+        // the list cannot prove it holds them). The exact distances of all the block's
+        // candidates are then computed in map order, so the map rows stream through the
+        // cache once per block instead of being fetched at random per query.
+        let mut ranked: Vec<Vec<(f64, usize)>> = Vec::with_capacity(nq);
+        let mut pairs: Vec<(usize, usize)> = Vec::new(); // (map index, query in block)
         for (qi, top) in tops.into_iter().enumerate() {
             let query = &block[qi * dim..(qi + 1) * dim];
-            let mut candidates = top.into_sorted(); // ascending approx
-                                                    // Rounding-error bound of the GEMM form relative to the exact distance (dot
-                                                    // products and norms: γ_d (‖q‖ + ‖m‖)², plus the three f32 adds), with a safety
-                                                    // factor of 2 that also covers the f64 reference.
+            let candidates = top.into_sorted(); // ascending approx
+                                                // Rounding-error bound of the GEMM form relative to the exact distance (dot
+                                                // products and norms: γ_d (‖q‖ + ‖m‖)², plus the three f32 adds), with a safety
+                                                // factor of 2 that also covers the f64 reference.
             let q_norm = f64::from(q_norms[qi]).sqrt();
             let unit = f64::from(f32::EPSILON) / 2.0;
             let bound = 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2);
@@ -334,20 +338,31 @@ impl DescriptorIndex {
             // If the list does not reach beyond that, a neighbour may have been cut: scan
             // exactly. (When the list holds the whole map nothing was cut.)
             let exact_needed = candidates.len() < self.map.len() && last <= reach;
-            let ranked = if exact_needed {
-                exact_top_k(&self.map, query, k)
+            if exact_needed {
+                ranked.push(exact_top_k(&self.map, query, k));
             } else {
                 // Only candidates within reach can be in the top k (the first k always are).
-                let mut exact: Vec<(f64, usize)> = candidates
-                    .drain(..)
-                    .take_while(|&(a, _)| f64::from(a) <= reach)
-                    .map(|(_, i)| (exact_squared_distance(query, self.map.row(i)), i))
-                    .collect();
-                exact.sort_by(cmp_neighbour);
-                exact.truncate(k);
-                exact
-            };
-            for (d2, i) in ranked {
+                pairs.extend(
+                    candidates
+                        .iter()
+                        .take_while(|&&(a, _)| f64::from(a) <= reach)
+                        .map(|&(_, i)| (i, qi)),
+                );
+                ranked.push(Vec::new());
+            }
+        }
+        pairs.sort_unstable();
+        for (i, qi) in pairs {
+            let query = &block[qi * dim..(qi + 1) * dim];
+            ranked[qi].push((exact_squared_distance(query, self.map.row(i)), i));
+        }
+
+        let mut indices = Vec::with_capacity(nq * k);
+        let mut distances = Vec::with_capacity(nq * k);
+        for mut exact in ranked {
+            exact.sort_by(cmp_neighbour);
+            exact.truncate(k);
+            for (d2, i) in exact {
                 indices.push(i);
                 distances.push(d2.sqrt() as f32);
             }
@@ -494,10 +509,15 @@ fn neg2_dot_products(
     }
 }
 
+/// Buffer size of [`TopCandidates`] in multiples of its capacity: small enough that the
+/// threshold drops quickly (each cut roughly halves the share of map rows that pass it).
+const BUFFER_FACTOR: usize = 2;
+
 /// The `capacity` smallest approximate distances of one query seen so far. Values below
-/// the running threshold are appended; when the buffer reaches four times the capacity it
-/// is cut back to the capacity with a selection, which lowers the threshold. Amortised
-/// O(1) per map row with a branch-light inner loop.
+/// the running threshold are appended; when the buffer reaches [`BUFFER_FACTOR`] times the
+/// capacity it is cut back to the capacity with a selection, which lowers the threshold.
+/// Amortised O(1) per map row: the row is compared with the threshold 16 lanes at a time and
+/// only the lanes below it are visited.
 #[derive(Debug)]
 struct TopCandidates {
     buf: Vec<(f32, usize)>,
@@ -508,7 +528,7 @@ struct TopCandidates {
 impl TopCandidates {
     fn new(capacity: usize) -> Self {
         Self {
-            buf: Vec::with_capacity(4 * capacity + 1),
+            buf: Vec::with_capacity(BUFFER_FACTOR * capacity + 1),
             threshold: f32::INFINITY,
             capacity,
         }
@@ -544,22 +564,23 @@ impl TopCandidates {
         let (norm_chunks, dot_chunks) =
             (map_norms.chunks_exact(LANES), neg2_dots.chunks_exact(LANES));
         let tail_start = map_norms.len() - norm_chunks.remainder().len();
-        let threshold = self.threshold;
         for (c, (mn, d)) in norm_chunks.zip(dot_chunks).enumerate() {
+            let threshold = self.threshold;
             let (Ok(mn), Ok(d)) = (<&[f32; LANES]>::try_from(mn), <&[f32; LANES]>::try_from(d))
             else {
                 unreachable!("chunks_exact yields chunks of LANES")
             };
             let mut approx = [0f32; LANES];
-            let mut hit = false;
+            let mut hits = 0u32;
             for l in 0..LANES {
                 approx[l] = q_norm + mn[l] + d[l];
-                hit |= approx[l] < threshold;
+                hits |= u32::from(approx[l] < threshold) << l;
             }
-            if hit {
-                for (l, &a) in approx.iter().enumerate() {
-                    self.offer(a, first + c * LANES + l);
-                }
+            // Visit only the lanes below the threshold (usually none or one).
+            while hits != 0 {
+                let l = hits.trailing_zeros() as usize;
+                hits &= hits - 1;
+                self.offer(approx[l], first + c * LANES + l);
             }
         }
         for j in tail_start..map_norms.len() {
@@ -571,7 +592,7 @@ impl TopCandidates {
     fn offer(&mut self, approx: f32, index: usize) {
         if approx < self.threshold {
             self.buf.push((approx, index));
-            if self.buf.len() >= 4 * self.capacity {
+            if self.buf.len() >= BUFFER_FACTOR * self.capacity {
                 self.compact();
             }
         }
@@ -631,6 +652,45 @@ mod tests {
         for q in 0..300 {
             assert!(fast.distances(q).windows(2).all(|w| w[0] <= w[1]));
         }
+    }
+
+    #[test]
+    fn matches_brute_force_with_default_blocks_duplicates_and_shared_candidates() {
+        // 2 600 map rows (two map blocks), a tenth of them exact copies of others, and
+        // queries that are map rows plus tiny noise or exact copies: many distance ties,
+        // candidates shared between the queries of one block, several threshold cuts.
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let dim = 40;
+        let mut rows: Vec<Vec<f32>> = (0..2340)
+            .map(|_| (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect())
+            .collect();
+        for i in 0..260 {
+            let copy = rows[i * 7].clone();
+            rows.push(copy);
+        }
+        let queries: Vec<Vec<f32>> = (0..400)
+            .map(|i| {
+                let base = &rows[(i * 13) % rows.len()];
+                if i % 3 == 0 {
+                    base.clone()
+                } else {
+                    base.iter()
+                        .map(|v| v + rng.random_range(-0.05f32..0.05))
+                        .collect()
+                }
+            })
+            .collect();
+        let map = Descriptors::from_rows("map", &rows).unwrap();
+        let queries = Descriptors::from_rows("queries", &queries).unwrap();
+        let fast = DescriptorIndex::new(map.clone())
+            .unwrap()
+            .search(&queries, 25)
+            .unwrap();
+        let slow = brute_force_knn(&map, &queries, 25).unwrap();
+        assert_eq!(fast, slow);
+        // An exact copy finds itself (or its lower-index twin) at distance 0.
+        assert_eq!(fast.distances(0)[0], 0.0);
+        assert_eq!(fast.indices(0)[0], 0);
     }
 
     #[test]

@@ -34,6 +34,11 @@ fn main() {
             FilterType::Adaptive,
         ),
         ("fast adaptive", CompressionType::Fast, FilterType::Adaptive),
+        ("fast sub", CompressionType::Fast, FilterType::Sub),
+        ("fast up", CompressionType::Fast, FilterType::Up),
+        ("fast paeth", CompressionType::Fast, FilterType::Paeth),
+        ("fast avg", CompressionType::Fast, FilterType::Avg),
+        ("fast none", CompressionType::Fast, FilterType::NoFilter),
         ("L4 sub", CompressionType::Level(4), FilterType::Sub),
         ("L4 none", CompressionType::Level(4), FilterType::NoFilter),
     ] {
