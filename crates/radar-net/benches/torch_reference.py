@@ -33,7 +33,7 @@ def timed(name, fn, warmup=2, runs=7):
         ts.append((time.perf_counter() - t) * 1e3)
         cs.append((time.process_time() - c) * 1e3)
     print(f"RESULT torch_{name} median {statistics.median(ts):.1f} ms min {min(ts):.1f} ms "
-          f"cpu {statistics.median(cs):.0f} ms threads {torch.get_num_threads()}", flush=True)
+          f"cpu {statistics.median(cs):.1f} ms threads {torch.get_num_threads()}", flush=True)
 
 
 def main():

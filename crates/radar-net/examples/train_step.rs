@@ -35,14 +35,23 @@ fn peak_rss_mib() -> Result<f64> {
     Ok(kib / 1024.0)
 }
 
-/// User + system CPU time of this process in ms, from /proc/self/stat (clock ticks of 10 ms).
+/// CPU time of this process in ms: the sum over its threads of the on-CPU time in
+/// /proc/self/task/*/schedstat (nanoseconds; /proc/self/stat has only 10 ms ticks).
 fn cpu_ms() -> Result<f64> {
-    let s = std::fs::read_to_string("/proc/self/stat")?;
-    let after = s.rsplit_once(')').context("malformed /proc/self/stat")?.1;
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let utime: f64 = f.get(11).context("utime")?.parse()?;
-    let stime: f64 = f.get(12).context("stime")?.parse()?;
-    Ok((utime + stime) * 10.0)
+    let mut ns = 0u64;
+    for task in std::fs::read_dir("/proc/self/task")? {
+        let path = task?.path().join("schedstat");
+        // a thread may exit between the listing and the read
+        let Ok(s) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        let first = s
+            .split_whitespace()
+            .next()
+            .with_context(|| format!("empty {}", path.display()))?;
+        ns += first.parse::<u64>()?;
+    }
+    Ok(ns as f64 / 1e6)
 }
 
 fn main() -> Result<()> {
@@ -90,7 +99,7 @@ fn main() -> Result<()> {
     let min = sorted.first().copied().unwrap_or(f64::NAN);
     let cpu_median = cpu.get(cpu.len() / 2).copied().unwrap_or(f64::NAN);
     println!(
-        "RESULT {mode}_b{batch}_{kernels:?} median {median:.1} ms min {min:.1} ms cpu {cpu_median:.0} ms threads {} (times {times:.1?})",
+        "RESULT {mode}_b{batch}_{kernels:?} median {median:.1} ms min {min:.1} ms cpu {cpu_median:.1} ms threads {} (times {times:.1?})",
         rayon::current_num_threads()
     );
     println!(
