@@ -1,8 +1,9 @@
-//! `cargo run --release -p radarloc-retrieval --example knn_profile -- [ROUNDS]`: the kNN
-//! benchmark's workload (6 000 queries × 6 000 × 256-d N(0, 1), k = 25, index build
-//! included) in a loop, for `perf record`; prints the time of every round.
+//! `cargo run --release -p radarloc-retrieval --example knn_profile -- [ROUNDS [QUERY_BLOCK
+//! MAP_BLOCK]]`: the kNN benchmark's workload (6 000 queries × 6 000 × 256-d N(0, 1), k = 25,
+//! index build included) in a loop, for `perf record` and block-size trials; prints the time
+//! of every round.
 
-use radarloc_retrieval::{DescriptorIndex, Descriptors};
+use radarloc_retrieval::{DescriptorIndex, Descriptors, KnnConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -18,13 +19,22 @@ fn normal(n: usize, dim: usize, seed: u64) -> Vec<f32> {
 }
 
 fn main() -> anyhow::Result<()> {
-    let rounds: usize = std::env::args().nth(1).map_or(Ok(5), |s| s.parse())?;
+    let arg = |i: usize, default: usize| -> anyhow::Result<usize> {
+        Ok(std::env::args().nth(i).map_or(Ok(default), |s| s.parse())?)
+    };
+    let rounds = arg(1, 5)?;
+    let defaults = KnnConfig::default();
+    let config = KnnConfig {
+        query_block: arg(2, defaults.query_block)?,
+        map_block: arg(3, defaults.map_block)?,
+        ..defaults
+    };
     let (n, dim, k) = (6000, 256, 25);
     let map = Descriptors::new("map", normal(n, dim, 0), dim)?;
     let queries = Descriptors::new("queries", normal(n, dim, 1), dim)?;
     for r in 0..rounds {
         let t = std::time::Instant::now();
-        let index = DescriptorIndex::new(map.clone())?;
+        let index = DescriptorIndex::with_config(map.clone(), config.clone())?;
         let nn = index.search(&queries, k)?;
         println!(
             "round {r}: {:.3} s (first neighbour of query 0: {})",
