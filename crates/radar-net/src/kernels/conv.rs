@@ -234,6 +234,21 @@ fn im2col<T: Pooled>(g: &CylConvGeom, x: &[T], col: &mut [T], ld: usize, off: us
 /// `dx = scatter(dcol)` along the index maps of [`im2col`]; overwrites all of `dx`.
 fn col2im<T: Pooled>(g: &CylConvGeom, dcol: &[T], ld: usize, off: usize, dx: &mut [T]) {
     let (k, s, npix, w, p) = (g.k, g.stride, g.npix(), g.w, g.pad);
+    if k == 1 && p == 0 {
+        // a strided 1 × 1 convolution reads each input pixel at most once: a plain scatter
+        dx.fill(T::from_f64(0.0));
+        for ci in 0..g.ci {
+            let src = &dcol[ci * ld + off..][..npix];
+            let plane = &mut dx[ci * g.h * w..(ci + 1) * g.h * w];
+            for (oh, row) in src.chunks_exact(g.wo).enumerate() {
+                let drow = &mut plane[oh * s * w..(oh * s + 1) * w];
+                for (d, &v) in drow.iter_mut().step_by(s).zip(row) {
+                    *d = v;
+                }
+            }
+        }
+        return;
+    }
     let pl = Phases::new(g);
     let mut dph = Scratch::<T>::zeroed(pl.len);
     for ci in 0..g.ci {
