@@ -17,7 +17,7 @@ fn read_bin(path: &Path) -> Result<Vec<f32>> {
         _ => DatasetError::io(path, e),
     })?;
     let len = bytes.len() as u64;
-    if len % POINT_BYTES != 0 {
+    if !len.is_multiple_of(POINT_BYTES) {
         return Err(DatasetError::BinSize {
             path: path.to_path_buf(),
             len,

@@ -212,7 +212,9 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         let (ck, config) = weights_paths(w)?;
         if let Some(c) = config {
             let trained: TrainRadarConfig = load_toml_or_default(Some(&c))?;
+            radar_cfg.network = trained.network;
             radar_cfg.model = trained.model;
+            radar_cfg.vgg = trained.vgg;
             radar_cfg.input = trained.input;
             radar_cfg.normalize = trained.normalize;
         }

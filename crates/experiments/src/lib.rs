@@ -8,6 +8,7 @@ pub mod embed;
 mod error;
 pub mod list_readings;
 pub mod prepare;
+pub mod run_dir;
 pub mod show_scan;
 pub mod synth;
 pub mod train_lidar;

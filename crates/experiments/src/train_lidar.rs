@@ -21,9 +21,8 @@
 //! A config file overrides the paper defaults key by key ([`TrainLidarConfig::from_toml`]):
 //! a partial `[train]` section keeps the LiDAR values of every key it does not name.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -40,8 +39,8 @@ use radarloc_lidar_net::{
     MinkLocBatch, MinkLocConfig, PointAugmentConfig, PreprocessConfig, VoxelCloud,
 };
 use radarloc_metric::{
-    AdamConfig, BatchSamplerConfig, BatchSource, BoxError, Checkpoint, CheckpointSink, Encoder,
-    EpochRecord, MultiStepConfig, PlaceTuples, TrainSet, TrainerConfig,
+    AdamConfig, BatchSamplerConfig, BatchSource, BoxError, Checkpoint, Encoder, MultiStepConfig,
+    PlaceTuples, TrainSet, TrainerConfig,
 };
 use radarloc_retrieval::{
     recall_plot_png, DescriptorIndex, Descriptors, EvaluationReport, PlotConfig, QueryRotation,
@@ -50,16 +49,12 @@ use radarloc_retrieval::{
 
 use crate::error::{ExperimentError, Result};
 use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
+use crate::run_dir::{truncate_metrics, write_atomic, RunSink};
 use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 
-/// File names inside a run folder (the same as `train-radar`'s).
-pub const CONFIG_FILE: &str = "config.toml";
-/// Metrics, one JSON line per epoch.
-pub const METRICS_FILE: &str = "metrics.jsonl";
-/// Resumable checkpoint.
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
-/// Weights only.
-pub const WEIGHTS_FILE: &str = "weights.safetensors";
+pub use crate::run_dir::{
+    file_stem, utc_stamp, CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE,
+};
 /// Method name of the LiDAR model in reports.
 pub const METHOD: &str = "MinkLoc";
 /// Method name of the LiDAR model on the subsampled sets.
@@ -694,63 +689,6 @@ pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
         .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))
 }
 
-/// Writes the checkpoint (atomically), the weights and one metrics line per epoch.
-struct RunSink {
-    dir: PathBuf,
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| ExperimentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))
-}
-
-impl RunSink {
-    fn save(&self, record: &EpochRecord, ck: &Checkpoint) -> Result<()> {
-        write_atomic(&self.dir.join(CHECKPOINT_FILE), &ck.to_bytes()?)?;
-        write_atomic(&self.dir.join(WEIGHTS_FILE), &ck.weights_safetensors()?)?;
-        let path = self.dir.join(METRICS_FILE);
-        let line = serde_json::to_string(record).map_err(|e| ExperimentError::Json {
-            path: path.clone(),
-            source: e,
-        })?;
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(|e| ExperimentError::io(&path, e))?;
-        writeln!(f, "{line}").map_err(|e| ExperimentError::io(&path, e))
-    }
-}
-
-impl CheckpointSink for RunSink {
-    fn epoch_end(
-        &mut self,
-        record: &EpochRecord,
-        ck: &Checkpoint,
-    ) -> std::result::Result<(), BoxError> {
-        self.save(record, ck).map_err(|e| Box::new(e) as BoxError)
-    }
-}
-
-/// Drops metrics lines of epochs not in the checkpoint (a crash between the two writes).
-fn truncate_metrics(path: &Path, epochs_done: usize) -> Result<()> {
-    if !path.is_file() {
-        return Ok(());
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
-    let mut kept = String::new();
-    for (n, line) in text.lines().enumerate() {
-        let rec: EpochRecord = serde_json::from_str(line)
-            .map_err(|e| ExperimentError::Invalid(format!("{}:{}: {e}", path.display(), n + 1)))?;
-        if rec.epoch < epochs_done {
-            kept.push_str(line);
-            kept.push('\n');
-        }
-    }
-    write_atomic(path, kept.as_bytes())
-}
-
 #[derive(Default)]
 struct SpeedAcc {
     scans: usize,
@@ -961,44 +899,6 @@ fn write_reports(dir: &Path, report: &TrainLidarReport, cfg: &TrainLidarConfig) 
     write_atomic(&dir.join("report.md"), md.as_bytes())
 }
 
-/// A set name as a file-name part (`Sejong (subsampled)` → `sejong_subsampled`).
-pub fn file_stem(set: &str) -> String {
-    let mut s: String = set
-        .to_lowercase()
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
-        .collect();
-    while s.contains("__") {
-        s = s.replace("__", "_");
-    }
-    s.trim_matches('_').to_string()
-}
-
-/// `YYYYMMDD-HHMMSS` in UTC.
-pub fn utc_stamp() -> String {
-    let secs = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let (days, rem) = (secs / 86_400, secs % 86_400);
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        (rem % 3600) / 60,
-        rem % 60
-    )
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1007,12 +907,6 @@ mod tests {
     fn even_subsample_spreads_indices() {
         assert_eq!(even_subsample(10, 4), vec![0, 2, 5, 7]);
         assert_eq!(even_subsample(3, 5), vec![0, 1, 2]);
-    }
-
-    #[test]
-    fn file_stems() {
-        assert_eq!(file_stem("Sejong (subsampled)"), "sejong_subsampled");
-        assert_eq!(file_stem("KAIST"), "kaist");
     }
 
     #[test]

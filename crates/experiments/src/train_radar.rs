@@ -26,9 +26,8 @@
 //! The model and loss code see no path: the trainer (crate `metric`) gets a batch source,
 //! an encoder and a checkpoint sink from here, and returns checkpoints as bytes.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -42,8 +41,7 @@ use radarloc_datasets::{
     list_sequences, DatasetKind, EvaluationSet, Reading, Sensor, TrainingTuples,
 };
 use radarloc_metric::{
-    BatchSource, BoxError, Checkpoint, CheckpointSink, Encoder, EpochRecord, PlaceTuples, TrainSet,
-    TrainerConfig,
+    BatchSource, BoxError, Checkpoint, Encoder, PlaceTuples, TrainSet, TrainerConfig,
 };
 use radarloc_polar::{
     normalize, random_flip_batch, read_downsampled, resize_area, roll_azimuth_in_place,
@@ -63,6 +61,7 @@ use radarloc_retrieval::{
 use crate::config::write_toml;
 use crate::error::{ExperimentError, Result};
 use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
+use crate::run_dir::{truncate_metrics, utc_stamp, write_atomic, RunSink};
 use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 
 /// Network input size (downsampled further from the prepared 384 × 128 images when
@@ -245,7 +244,11 @@ impl TrainRadarConfig {
                 1
             }
         };
-        if i.width == 0 || i.height == 0 || i.width % m != 0 || i.height % m != 0 {
+        if i.width == 0
+            || i.height == 0
+            || !i.width.is_multiple_of(m)
+            || !i.height.is_multiple_of(m)
+        {
             return Err(bad(format!(
                 "[input] {} × {} must be positive multiples of {m}",
                 i.width, i.height
@@ -331,14 +334,7 @@ pub struct TrainRadarReport {
 /// Training images whose local descriptors initialise the NetVLAD centroids.
 const NETVLAD_INIT_IMAGES: usize = 64;
 
-/// File names inside a run folder.
-pub const CONFIG_FILE: &str = "config.toml";
-/// Metrics, one JSON line per epoch.
-pub const METRICS_FILE: &str = "metrics.jsonl";
-/// Resumable checkpoint.
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
-/// Weights only.
-pub const WEIGHTS_FILE: &str = "weights.safetensors";
+pub use crate::run_dir::{CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE};
 
 /// Runs the experiment.
 pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
@@ -1023,63 +1019,6 @@ impl Encoder for RadarEncoder {
     }
 }
 
-/// Writes the checkpoint (atomically), the weights and one metrics line per epoch.
-struct RunSink {
-    dir: PathBuf,
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| ExperimentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))
-}
-
-impl RunSink {
-    fn save(&self, record: &EpochRecord, ck: &Checkpoint) -> Result<()> {
-        write_atomic(&self.dir.join(CHECKPOINT_FILE), &ck.to_bytes()?)?;
-        write_atomic(&self.dir.join(WEIGHTS_FILE), &ck.weights_safetensors()?)?;
-        let path = self.dir.join(METRICS_FILE);
-        let line = serde_json::to_string(record).map_err(|e| ExperimentError::Json {
-            path: path.clone(),
-            source: e,
-        })?;
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(|e| ExperimentError::io(&path, e))?;
-        writeln!(f, "{line}").map_err(|e| ExperimentError::io(&path, e))
-    }
-}
-
-impl CheckpointSink for RunSink {
-    fn epoch_end(
-        &mut self,
-        record: &EpochRecord,
-        ck: &Checkpoint,
-    ) -> std::result::Result<(), BoxError> {
-        self.save(record, ck).map_err(|e| Box::new(e) as BoxError)
-    }
-}
-
-/// Drops metrics lines of epochs not in the checkpoint (a crash between the two writes).
-fn truncate_metrics(path: &Path, epochs_done: usize) -> Result<()> {
-    if !path.is_file() {
-        return Ok(());
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
-    let mut kept = String::new();
-    for (n, line) in text.lines().enumerate() {
-        let rec: EpochRecord = serde_json::from_str(line)
-            .map_err(|e| ExperimentError::Invalid(format!("{}:{}: {e}", path.display(), n + 1)))?;
-        if rec.epoch < epochs_done {
-            kept.push_str(line);
-            kept.push('\n');
-        }
-    }
-    write_atomic(path, kept.as_bytes())
-}
-
 fn positions(readings: &[Reading]) -> Vec<[f64; 2]> {
     readings.iter().map(Reading::xy).collect()
 }
@@ -1258,42 +1197,9 @@ fn write_reports(dir: &Path, report: &TrainRadarReport, cfg: &TrainRadarConfig) 
     write_atomic(&dir.join("report.md"), md.as_bytes())
 }
 
-/// `YYYYMMDD-HHMMSS` in UTC.
-fn utc_stamp() -> String {
-    let secs = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let (days, rem) = (secs / 86_400, secs % 86_400);
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
-        rem / 3600,
-        (rem % 3600) / 60,
-        rem % 60
-    )
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn utc_stamp_has_the_layout() {
-        let s = utc_stamp();
-        assert_eq!(s.len(), 15, "{s}");
-        assert_eq!(&s[8..9], "-");
-        assert!(s[..4].parse::<u32>().unwrap() >= 2024);
-    }
 
     #[test]
     fn shipped_configs_parse_and_validate() {

@@ -49,7 +49,7 @@ impl Default for BatchSamplerConfig {
 impl BatchSamplerConfig {
     /// Checks sizes and factors.
     pub fn validate(&self) -> Result<()> {
-        if self.batch_size < 4 || self.batch_size % 2 != 0 {
+        if self.batch_size < 4 || !self.batch_size.is_multiple_of(2) {
             return Err(MetricError::config(
                 "sampler.batch_size",
                 self.batch_size,

@@ -131,7 +131,7 @@ impl TrainerConfig {
         self.optimizer.validate()?;
         self.schedule.validate()?;
         self.sampler.validate()?;
-        if self.val_batch_size < 4 || self.val_batch_size % 2 != 0 {
+        if self.val_batch_size < 4 || !self.val_batch_size.is_multiple_of(2) {
             return Err(MetricError::config(
                 "val_batch_size",
                 self.val_batch_size,

@@ -38,7 +38,7 @@ impl Descriptors {
         if dim == 0 {
             return Err(RetrievalError::ZeroDimension { set });
         }
-        if data.len() % dim != 0 {
+        if !data.len().is_multiple_of(dim) {
             return Err(RetrievalError::RaggedDescriptors {
                 set,
                 len: data.len(),

@@ -194,7 +194,7 @@ pub fn plan_sequence(scene: &Scene, day: usize, cfg: &SynthConfig) -> SequencePl
     let mut t = t0 + 137_000_000;
     let mut k = 0usize;
     while t + lsweep <= t0 + dur_ns {
-        if k % sp.lidar_stride == 0 {
+        if k.is_multiple_of(sp.lidar_stride) {
             lidar_starts.push(
                 t / 1000 * 1000
                     + rng.random_range(0..1000) * if spec.preset.is_robotcar() { 0 } else { 1 },

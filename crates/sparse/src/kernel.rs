@@ -81,7 +81,7 @@ fn gather(dst: &mut Vec<f32>, src: &[f32], c: usize, idx: &[u32]) {
         return;
     }
     dst.resize(idx.len() * c, 0.0);
-    if c % 16 == 0 {
+    if c.is_multiple_of(16) {
         // fixed-size chunk copies inline to vector moves (no memcpy call per row)
         for (d, &i) in dst.chunks_exact_mut(c).zip(idx) {
             let i = i as usize;
@@ -235,7 +235,7 @@ pub(crate) fn conv_rules(
         return y;
     }
     let wk = cin * cout;
-    let direct = cout % 16 == 0;
+    let direct = cout.is_multiple_of(16);
     // the direct kernel reads W_k row-major (cin × cout): transpose once per call if needed
     let wt_buf: Vec<f32>;
     let (w, w_rs, w_cs) = if transpose_w && direct && wk > 0 {
@@ -452,7 +452,7 @@ pub(crate) fn conv_weight_grad(
                     );
                 } else {
                     let s = rb.starts[k];
-                    if cout % 16 == 0 {
+                    if cout.is_multiple_of(16) {
                         // sub-chunks keep the rows re-read per channel group in cache
                         let mut lo = a;
                         while lo < b {

@@ -1,0 +1,133 @@
+//! The run folder shared by `train-radar`, `train-lidar` and `compare-radar-lidar`: file
+//! names, atomic writes, the per-epoch checkpoint sink and resumable metrics.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use radarloc_metric::{BoxError, Checkpoint, CheckpointSink, EpochRecord};
+
+use crate::error::{ExperimentError, Result};
+
+/// File names inside a run folder.
+pub const CONFIG_FILE: &str = "config.toml";
+/// Metrics, one JSON line per epoch.
+pub const METRICS_FILE: &str = "metrics.jsonl";
+/// Resumable checkpoint.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// Weights only.
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
+
+/// Writes the checkpoint (atomically), the weights and one metrics line per epoch.
+pub(crate) struct RunSink {
+    pub(crate) dir: PathBuf,
+}
+
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| ExperimentError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))
+}
+
+impl RunSink {
+    pub(crate) fn save(&self, record: &EpochRecord, ck: &Checkpoint) -> Result<()> {
+        write_atomic(&self.dir.join(CHECKPOINT_FILE), &ck.to_bytes()?)?;
+        write_atomic(&self.dir.join(WEIGHTS_FILE), &ck.weights_safetensors()?)?;
+        let path = self.dir.join(METRICS_FILE);
+        let line = serde_json::to_string(record).map_err(|e| ExperimentError::Json {
+            path: path.clone(),
+            source: e,
+        })?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| ExperimentError::io(&path, e))?;
+        writeln!(f, "{line}").map_err(|e| ExperimentError::io(&path, e))
+    }
+}
+
+impl CheckpointSink for RunSink {
+    fn epoch_end(
+        &mut self,
+        record: &EpochRecord,
+        ck: &Checkpoint,
+    ) -> std::result::Result<(), BoxError> {
+        self.save(record, ck).map_err(|e| Box::new(e) as BoxError)
+    }
+}
+
+/// Drops metrics lines of epochs not in the checkpoint (a crash between the two writes).
+pub(crate) fn truncate_metrics(path: &Path, epochs_done: usize) -> Result<()> {
+    if !path.is_file() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
+    let mut kept = String::new();
+    for (n, line) in text.lines().enumerate() {
+        let rec: EpochRecord = serde_json::from_str(line)
+            .map_err(|e| ExperimentError::Invalid(format!("{}:{}: {e}", path.display(), n + 1)))?;
+        if rec.epoch < epochs_done {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    write_atomic(path, kept.as_bytes())
+}
+
+/// A set name as a file-name part (`Sejong (subsampled)` → `sejong_subsampled`).
+pub fn file_stem(set: &str) -> String {
+    let mut s: String = set
+        .to_lowercase()
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    while s.contains("__") {
+        s = s.replace("__", "_");
+    }
+    s.trim_matches('_').to_string()
+}
+
+/// `YYYYMMDD-HHMMSS` in UTC.
+pub fn utc_stamp() -> String {
+    let secs = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        (rem % 3600) / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_stamp_has_the_layout() {
+        let s = utc_stamp();
+        assert_eq!(s.len(), 15, "{s}");
+        assert_eq!(&s[8..9], "-");
+        assert!(s[..4].parse::<u32>().unwrap() >= 2024);
+    }
+
+    #[test]
+    fn file_stems() {
+        assert_eq!(file_stem("Sejong (subsampled)"), "sejong_subsampled");
+        assert_eq!(file_stem("KAIST"), "kaist");
+    }
+}
