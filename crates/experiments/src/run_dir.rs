@@ -1,11 +1,14 @@
 //! The run folder shared by `train-radar`, `train-lidar` and `compare-radar-lidar`: file
-//! names, atomic writes, the per-epoch checkpoint sink and resumable metrics.
+//! names, atomic writes, the per-epoch checkpoint sink, resumable metrics and the Recall@1
+//! rows of `report.json`.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use radarloc_metric::{BoxError, Checkpoint, CheckpointSink, EpochRecord};
+use radarloc_retrieval::{EvaluationReport, QueryRotation};
+use serde::{Deserialize, Serialize};
 
 use crate::error::{ExperimentError, Result};
 
@@ -111,6 +114,36 @@ pub fn utc_stamp() -> String {
         (rem % 3600) / 60,
         rem % 60
     )
+}
+
+/// Recall@1 of one method on one set.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Recall1 {
+    /// Evaluation set.
+    pub set: String,
+    /// Method.
+    pub method: String,
+    /// Rotation variant.
+    pub rotation: QueryRotation,
+    /// Recall@1 at 5 m.
+    pub at_5m: Option<f64>,
+    /// Recall@1 at 10 m.
+    pub at_10m: Option<f64>,
+}
+
+/// Recall@1 at 5 m and 10 m of every method on every set.
+pub(crate) fn recall_table(sets: &[EvaluationReport]) -> Vec<Recall1> {
+    sets.iter()
+        .flat_map(|s| {
+            s.methods.iter().map(|m| Recall1 {
+                set: s.set.clone(),
+                method: m.method.clone(),
+                rotation: m.rotation,
+                at_5m: m.result.recall_at(5.0, 1),
+                at_10m: m.result.recall_at(10.0, 1),
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]

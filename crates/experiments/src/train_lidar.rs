@@ -49,7 +49,8 @@ use radarloc_retrieval::{
 
 use crate::error::{ExperimentError, Result};
 use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
-use crate::run_dir::{truncate_metrics, write_atomic, RunSink};
+pub use crate::run_dir::Recall1;
+use crate::run_dir::{recall_table, truncate_metrics, write_atomic, RunSink};
 use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 
 pub use crate::run_dir::{
@@ -274,21 +275,6 @@ pub struct TrainLidarRequest {
     pub subsample: Vec<SubsampleSpec>,
 }
 
-/// Recall@1 of one method on one set.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct LidarRecall1 {
-    /// Evaluation set.
-    pub set: String,
-    /// Method.
-    pub method: String,
-    /// Rotation variant.
-    pub rotation: QueryRotation,
-    /// Recall@1 at 5 m.
-    pub at_5m: Option<f64>,
-    /// Recall@1 at 10 m.
-    pub at_10m: Option<f64>,
-}
-
 /// Speed figures of a run.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct LidarTimings {
@@ -329,7 +315,7 @@ pub struct TrainLidarReport {
     /// Speed figures.
     pub timings: LidarTimings,
     /// Recall@1 table.
-    pub recall_at_1: Vec<LidarRecall1>,
+    pub recall_at_1: Vec<Recall1>,
     /// Every set's full report (the subsampled ones named `<set> (subsampled)`).
     pub sets: Vec<EvaluationReport>,
 }
@@ -834,20 +820,6 @@ fn evaluate_set(
         t.elapsed().as_secs_f64()
     );
     Ok(out)
-}
-
-fn recall_table(sets: &[EvaluationReport]) -> Vec<LidarRecall1> {
-    sets.iter()
-        .flat_map(|s| {
-            s.methods.iter().map(|m| LidarRecall1 {
-                set: s.set.clone(),
-                method: m.method.clone(),
-                rotation: m.rotation,
-                at_5m: m.result.recall_at(5.0, 1),
-                at_10m: m.result.recall_at(10.0, 1),
-            })
-        })
-        .collect()
 }
 
 fn fmt_recall(v: Option<f64>) -> String {

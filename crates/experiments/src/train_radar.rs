@@ -61,7 +61,8 @@ use radarloc_retrieval::{
 use crate::config::write_toml;
 use crate::error::{ExperimentError, Result};
 use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
-use crate::run_dir::{truncate_metrics, utc_stamp, write_atomic, RunSink};
+pub use crate::run_dir::Recall1;
+use crate::run_dir::{recall_table, truncate_metrics, utc_stamp, write_atomic, RunSink};
 use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 
 /// Network input size (downsampled further from the prepared 384 × 128 images when
@@ -285,21 +286,6 @@ pub struct TrainRadarRequest {
     /// evaluated on the same sets and rotations, as extra rows of every table (e.g. a
     /// VGG-16/NetVLAD run beside RadarLoc).
     pub with_runs: Vec<PathBuf>,
-}
-
-/// Recall@1 of one method on one set.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Recall1 {
-    /// Evaluation set.
-    pub set: String,
-    /// Method.
-    pub method: String,
-    /// Rotation variant.
-    pub rotation: QueryRotation,
-    /// Recall@1 at 5 m.
-    pub at_5m: Option<f64>,
-    /// Recall@1 at 10 m.
-    pub at_10m: Option<f64>,
 }
 
 /// What a run did (also `report.json`).
@@ -1149,20 +1135,6 @@ fn evaluate_set(
         t.elapsed().as_secs_f64()
     );
     Ok(report)
-}
-
-fn recall_table(sets: &[EvaluationReport]) -> Vec<Recall1> {
-    sets.iter()
-        .flat_map(|s| {
-            s.methods.iter().map(|m| Recall1 {
-                set: s.set.clone(),
-                method: m.method.clone(),
-                rotation: m.rotation,
-                at_5m: m.result.recall_at(5.0, 1),
-                at_10m: m.result.recall_at(10.0, 1),
-            })
-        })
-        .collect()
 }
 
 fn write_reports(dir: &Path, report: &TrainRadarReport, cfg: &TrainRadarConfig) -> Result<()> {
