@@ -6,7 +6,10 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use radarloc_metric::{BoxError, Checkpoint, CheckpointSink, EpochRecord};
+use radarloc_metric::{
+    BatchSource, BoxError, Checkpoint, CheckpointSink, Encoder, EpochRecord, TrainOutcome,
+    TrainSet, TrainerConfig,
+};
 use radarloc_retrieval::{EvaluationReport, QueryRotation};
 use serde::{Deserialize, Serialize};
 
@@ -22,8 +25,8 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 pub const WEIGHTS_FILE: &str = "weights.safetensors";
 
 /// Writes the checkpoint (atomically), the weights and one metrics line per epoch.
-pub(crate) struct RunSink {
-    pub(crate) dir: PathBuf,
+struct RunSink {
+    dir: PathBuf,
 }
 
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -33,7 +36,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 impl RunSink {
-    pub(crate) fn save(&self, record: &EpochRecord, ck: &Checkpoint) -> Result<()> {
+    fn save(&self, record: &EpochRecord, ck: &Checkpoint) -> Result<()> {
         write_atomic(&self.dir.join(CHECKPOINT_FILE), &ck.to_bytes()?)?;
         write_atomic(&self.dir.join(WEIGHTS_FILE), &ck.weights_safetensors()?)?;
         let path = self.dir.join(METRICS_FILE);
@@ -58,6 +61,41 @@ impl CheckpointSink for RunSink {
     ) -> std::result::Result<(), BoxError> {
         self.save(record, ck).map_err(|e| Box::new(e) as BoxError)
     }
+}
+
+/// Trains `encoder` with the generic trainer, checkpointing every epoch into `run_dir`
+/// (validation only when its set has at least 4 places), and returns the outcome and the
+/// number of epochs the model now has. When `resume` already holds every epoch, nothing is
+/// trained and the checkpoint's weights are restored into the encoder.
+pub(crate) fn train_in_run<E, S>(
+    encoder: &E,
+    train: TrainSet<'_, S>,
+    val: TrainSet<'_, S>,
+    config: &TrainerConfig,
+    run_dir: &Path,
+    resume: Option<&Checkpoint>,
+) -> Result<(TrainOutcome, usize)>
+where
+    E: Encoder,
+    S: BatchSource<Batch = E::Batch>,
+{
+    let mut sink = RunSink {
+        dir: run_dir.to_path_buf(),
+    };
+    let val = (val.tuples.len() >= 4).then_some(val);
+    let outcome = radarloc_metric::train(encoder, train, val, config, &mut sink, resume)?;
+    let epochs = outcome
+        .checkpoint
+        .as_ref()
+        .map(|c| c.epochs_done)
+        .or(resume.map(|c| c.epochs_done))
+        .unwrap_or(0);
+    if outcome.checkpoint.is_none() {
+        if let Some(ck) = resume {
+            radarloc_metric::restore_variables(&encoder.variables(), &ck.model)?;
+        }
+    }
+    Ok((outcome, epochs))
 }
 
 /// Drops metrics lines of epochs not in the checkpoint (a crash between the two writes).

@@ -50,7 +50,7 @@ use radarloc_retrieval::{
 use crate::error::{ExperimentError, Result};
 use crate::prepare::{prepare, prepared_dir, train_tuples_path, PrepareConfig};
 pub use crate::run_dir::Recall1;
-use crate::run_dir::{recall_table, truncate_metrics, write_atomic, RunSink};
+use crate::run_dir::{recall_table, train_in_run, truncate_metrics, write_atomic};
 use crate::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 
 pub use crate::run_dir::{
@@ -378,36 +378,22 @@ pub fn run(req: &TrainLidarRequest) -> Result<TrainLidarReport> {
     let val_source = LidarClouds::new(&val_readings, cfg);
 
     let encoder = LidarEncoder::new(&cfg.model, cfg.train.seed)?;
-    let mut sink = RunSink {
-        dir: run_dir.clone(),
-    };
     let t0 = Instant::now();
-    let outcome = radarloc_metric::train(
+    let (outcome, epochs) = train_in_run(
         &encoder,
         TrainSet {
             source: &train_source,
             tuples: &train_place,
         },
-        (val_place.len() >= 4).then_some(TrainSet {
+        TrainSet {
             source: &val_source,
             tuples: &val_place,
-        }),
+        },
         &cfg.train,
-        &mut sink,
+        &run_dir,
         resume.as_ref(),
     )?;
     let seconds_train = t0.elapsed().as_secs_f64();
-    let epochs = outcome
-        .checkpoint
-        .as_ref()
-        .map(|c| c.epochs_done)
-        .or(resume.as_ref().map(|c| c.epochs_done))
-        .unwrap_or(0);
-    if outcome.checkpoint.is_none() {
-        if let Some(ck) = &resume {
-            radarloc_metric::restore_variables(&encoder.variables(), &ck.model)?;
-        }
-    }
     let (train_elems, train_secs) = outcome.records.iter().fold((0usize, 0f64), |(n, s), r| {
         (n + r.train.elements, s + r.train.seconds)
     });
