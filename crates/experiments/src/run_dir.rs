@@ -29,8 +29,12 @@ struct RunSink {
     dir: PathBuf,
 }
 
+/// Writes `bytes` to `path` through a temporary file beside it (`<name>.tmp`, so files
+/// differing only in extension never share one) and a rename.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
     std::fs::write(&tmp, bytes).map_err(|e| ExperimentError::io(&tmp, e))?;
     std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))
 }
