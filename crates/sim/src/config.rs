@@ -112,6 +112,19 @@ impl Scale {
         }
     }
 
+    /// One LiDAR revolution in this many is written (Ouster at 10 Hz, HDL-32E at 20 Hz):
+    /// `tiny` every 5th, `small` every 2nd (Ouster 5 Hz: 1.25× as many LiDAR as radar scans,
+    /// so MinkLoc has ~1 000 training scans and `compare-radar-lidar`'s subsampled LiDAR
+    /// row really subsamples), `paper` every one (10 Hz, 2.5× radar as in MulRan).
+    /// Recorded in the manifest: data written at another rate are regenerated.
+    pub fn lidar_stride(self) -> usize {
+        match self {
+            Scale::Tiny => 5,
+            Scale::Small => 2,
+            Scale::Paper => 1,
+        }
+    }
+
     /// Parses `tiny`, `small` or `paper`.
     pub fn parse(name: &str) -> Result<Scale> {
         match name.trim().to_ascii_lowercase().as_str() {

@@ -20,7 +20,9 @@
 //!   see-through; range gain, speckle, noise floor, near-range ring; pixels are integer-
 //!   amplitude decibels like the real sensors'.
 //! - **LiDAR** ([`lidar`]): Ouster OS1-64 (64 × 1024, ±16.6°, 120 m, 1.8 m high) by grid
-//!   ray casting, range noise and dropouts; optional Velodyne HDL-32E for RobotCar.
+//!   ray casting, range noise and dropouts; optional Velodyne HDL-32E for RobotCar. One
+//!   revolution in [`Scale::lidar_stride`] is written (`small`: every 2nd, Ouster at 5 Hz,
+//!   1.25× as many scans as radar; `paper`: all, 10 Hz).
 //! - **Quirks kept on purpose**: one empty Ouster scan per sequence, a pose gap (a few
 //!   readings with no pose within 1 s, during the stop), a stretch standing still.
 //!
@@ -78,7 +80,6 @@ pub struct SequencePlan {
 struct ScaleParams {
     standstill_s: f64,
     gap_s: f64,
-    lidar_stride: usize,
     stops_per_km: f64,
     uturn_s: f64,
 }
@@ -88,21 +89,18 @@ fn scale_params(scale: Scale) -> ScaleParams {
         Scale::Tiny => ScaleParams {
             standstill_s: 2.0,
             gap_s: 2.6,
-            lidar_stride: 5,
             stops_per_km: 0.0,
             uturn_s: 2.0,
         },
         Scale::Small => ScaleParams {
             standstill_s: 5.0,
             gap_s: 2.4,
-            lidar_stride: 20,
             stops_per_km: 0.4,
             uturn_s: 5.0,
         },
         Scale::Paper => ScaleParams {
             standstill_s: 20.0,
             gap_s: 2.4,
-            lidar_stride: 1,
             stops_per_km: 1.5,
             uturn_s: 5.0,
         },
@@ -194,7 +192,7 @@ pub fn plan_sequence(scene: &Scene, day: usize, cfg: &SynthConfig) -> SequencePl
     let mut t = t0 + 137_000_000;
     let mut k = 0usize;
     while t + lsweep <= t0 + dur_ns {
-        if k.is_multiple_of(sp.lidar_stride) {
+        if k.is_multiple_of(cfg.scale.lidar_stride()) {
             lidar_starts.push(
                 t / 1000 * 1000
                     + rng.random_range(0..1000) * if spec.preset.is_robotcar() { 0 } else { 1 },
@@ -402,6 +400,7 @@ pub fn generate(cfg: &SynthConfig, out: &Path, progress: &dyn Progress) -> Resul
         presets: cfg.presets.clone(),
         sensors: cfg.sensors,
         config_hash: manifest::config_fingerprint(cfg),
+        lidar_stride: cfg.scale.lidar_stride(),
         sequences,
     };
     manifest.write(out)?;
@@ -602,4 +601,32 @@ fn write_sequence(
         duration_s: (plan.timeline.duration() * 1000.0).round() / 1000.0,
         route_length_m: scene.route.length(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_writes_more_lidar_than_radar_scans() {
+        let cfg = SynthConfig {
+            presets: vec![Preset::Kaist],
+            scale: Scale::Small,
+            ..SynthConfig::default()
+        };
+        let scene = presets::build_scene(presets::spec(Preset::Kaist), cfg.scale, cfg.seed);
+        for day in 0..2 {
+            let plan = plan_sequence(&scene, day, &cfg);
+            // Ouster 10 Hz, every 2nd revolution kept; radar 4 Hz: 5 / 4 = 1.25.
+            let ratio = plan.lidar_starts.len() as f64 / plan.radar_starts.len() as f64;
+            assert!((1.2..1.3).contains(&ratio), "day {day}: ratio {ratio}");
+            let gaps: Vec<i64> = plan.lidar_starts.windows(2).map(|w| w[1] - w[0]).collect();
+            assert!(
+                gaps.iter()
+                    .all(|&g| (199_990_000..=200_010_000).contains(&g)),
+                "day {day}: LiDAR period {:?}",
+                &gaps[..3]
+            );
+        }
+    }
 }

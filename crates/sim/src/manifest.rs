@@ -48,6 +48,13 @@ pub struct Manifest {
     /// worlds. Empty in manifests written before it existed (they never match).
     #[serde(default)]
     pub config_hash: String,
+    /// One LiDAR revolution in this many was written ([`Scale::lidar_stride`]). 0 in
+    /// manifests written before it was recorded (at `small`: every 20th); a dataset with
+    /// LiDAR matches a LiDAR request only at the stride its scale has now. (Recorded here
+    /// rather than by bumping [`GENERATOR_VERSION`]: radar-only data are unchanged by it and
+    /// stay valid.)
+    #[serde(default)]
+    pub lidar_stride: usize,
     pub sequences: Vec<SequenceEntry>,
 }
 
@@ -138,6 +145,18 @@ impl Manifest {
                 self.seed, cfg.seed
             ));
         }
+        let wants_lidar = cfg.sensors.lidar || cfg.sensors.velodyne;
+        let stride = cfg.scale.lidar_stride();
+        if wants_lidar && self.lidar_stride != stride {
+            let had = match self.lidar_stride {
+                0 => "an unrecorded LiDAR rate (older manifest)".to_string(),
+                n => format!("one LiDAR revolution in {n}"),
+            };
+            return Some(format!(
+                "it holds {had}, scale {} now writes one in {stride}",
+                cfg.scale.name()
+            ));
+        }
         if let Some(p) = cfg.presets.iter().find(|p| !self.presets.contains(p)) {
             return Some(format!("preset {} is missing", p.name()));
         }
@@ -153,5 +172,62 @@ impl Manifest {
             }
         }
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn manifest_of(cfg: &SynthConfig) -> Manifest {
+        Manifest {
+            generator: "radarloc-sim".into(),
+            version: GENERATOR_VERSION,
+            scale: cfg.scale,
+            seed: cfg.seed,
+            presets: cfg.presets.clone(),
+            sensors: cfg.sensors,
+            config_hash: config_fingerprint(cfg),
+            lidar_stride: cfg.scale.lidar_stride(),
+            sequences: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn lidar_data_of_another_rate_do_not_match_but_radar_only_requests_do() {
+        let cfg = SynthConfig {
+            presets: vec![Preset::Kaist],
+            scale: Scale::Small,
+            sensors: Sensors::parse("radar,lidar").unwrap(),
+            ..SynthConfig::default()
+        };
+        let m = manifest_of(&cfg);
+        assert_eq!(m.mismatch(&cfg), None);
+
+        // Written at the former `small` rate (every 20th revolution).
+        let old = Manifest {
+            lidar_stride: 20,
+            ..m.clone()
+        };
+        let reason = old.mismatch(&cfg).unwrap();
+        assert_eq!(
+            reason,
+            "it holds one LiDAR revolution in 20, scale small now writes one in 2"
+        );
+        // The same data serve a radar-only request: the radar scans do not depend on it.
+        let radar_only = SynthConfig {
+            sensors: Sensors::parse("radar").unwrap(),
+            ..cfg.clone()
+        };
+        assert_eq!(old.mismatch(&radar_only), None);
+
+        // A manifest from before the field existed reads back with 0 and does not match.
+        let mut v = serde_json::to_value(&m).unwrap();
+        v.as_object_mut().unwrap().remove("lidar_stride");
+        let read: Manifest = serde_json::from_value(v).unwrap();
+        assert_eq!(read.lidar_stride, 0);
+        let reason = read.mismatch(&cfg).unwrap();
+        assert!(reason.contains("unrecorded LiDAR rate"), "{reason}");
+        assert_eq!(read.mismatch(&radar_only), None);
     }
 }
