@@ -129,6 +129,8 @@ pub struct LidarEvalConfig {
     pub batch_size: usize,
     /// Seed of the random query rotations (about z, uniform in ±180°).
     pub rotation_seed: u64,
+    /// Also evaluate every set with randomly rotated queries (embeds the queries twice).
+    pub rotated_queries: bool,
     /// Plot size.
     pub plot: PlotConfig,
 }
@@ -139,6 +141,7 @@ impl Default for LidarEvalConfig {
             recall: RecallConfig::default(),
             batch_size: 16,
             rotation_seed: 1,
+            rotated_queries: true,
             plot: PlotConfig::default(),
         }
     }
@@ -753,16 +756,18 @@ fn evaluate_set(
             &Descriptors::new("query descriptors", q_d.clone(), dim)?,
         )?,
     )?;
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.eval.rotation_seed);
-    let angles: Vec<f32> = (0..set.query.len())
-        .map(|_| rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
-        .collect();
-    let rotated = descriptors(enc, &set.query, Some(&angles), cfg, speed)?;
-    report.push(
-        METHOD,
-        QueryRotation::Random,
-        eval.evaluate_descriptors(&map, &Descriptors::new("query descriptors", rotated, dim)?)?,
-    )?;
+    if cfg.eval.rotated_queries {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.eval.rotation_seed);
+        let angles: Vec<f32> = (0..set.query.len())
+            .map(|_| rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
+            .collect();
+        let rotated = descriptors(enc, &set.query, Some(&angles), cfg, speed)?;
+        report.push(
+            METHOD,
+            QueryRotation::Random,
+            eval.evaluate_descriptors(&map, &Descriptors::new("query descriptors", rotated, dim)?)?,
+        )?;
+    }
     let mut out = vec![report];
     if let Some(spec) = subsample {
         let mk = even_subsample(set.map.len(), spec.map);
