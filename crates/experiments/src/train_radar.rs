@@ -8,6 +8,10 @@
 //! Rotations: the training roll and the evaluation's random query rotation are drawn in
 //! columns of the prepared 384-column image (multiples of 360° / 384) and applied before
 //! the image is downsampled to a smaller network input ([`InputConfig::roll_before_resize`]).
+//! With [`InputConfig::canonical_phase`] (our addition beyond the paper; on in the synthetic
+//! default) every input is then rolled by its canonical azimuth phase modulo the network's
+//! width stride, which makes the descriptors exactly invariant to every integer column roll
+//! of the input (the network alone is only invariant to multiples of its stride).
 //!
 //! With no data root the synthetic default (`small`, radar only) is generated into
 //! `<repo>/data/synthetic-small` if absent, and prepared as MulRan and RobotCar data; the
@@ -44,9 +48,9 @@ use radarloc_metric::{
     BatchSource, BoxError, Checkpoint, Encoder, PlaceTuples, TrainSet, TrainerConfig,
 };
 use radarloc_polar::{
-    normalize, random_flip_batch, read_downsampled, resize_area, roll_azimuth_in_place,
-    train_transform, NormalizeConfig, PolarImage, RadarAugmentConfig, NETWORK_SIZE,
-    SCAN_CONTEXT_SIZE,
+    canonicalize_azimuth_phase_in_place, flip_azimuth_in_place, normalize, read_downsampled,
+    resize_area, roll_azimuth_in_place, train_transform, NormalizeConfig, PolarImage,
+    RadarAugmentConfig, NETWORK_SIZE, SCAN_CONTEXT_SIZE,
 };
 use radarloc_radar_net::weights::load_state_dict;
 use radarloc_radar_net::{
@@ -80,6 +84,15 @@ pub struct InputConfig {
     /// the evaluation rotations are the same angles for every input size. `false`: roll
     /// the downsampled input by whole input columns.
     pub roll_before_resize: bool,
+    /// Azimuth phase canonicalisation (our addition beyond the paper, default off): roll
+    /// every network input, in training (after the augmentation roll and flip) and in
+    /// evaluation, by its canonical phase modulo the network's width stride (RadarLoc 32,
+    /// VGG-16 16 input columns; `radarloc_polar::canonicalize_azimuth_phase_in_place`, at
+    /// the input resolution). The network is exactly invariant to rolls by multiples of
+    /// its stride, so its descriptors become exactly invariant to every integer column
+    /// roll of the input. Stored in the run's `config.toml`, so a run's weights are always
+    /// embedded the same way.
+    pub canonical_phase: bool,
 }
 
 impl Default for InputConfig {
@@ -88,6 +101,7 @@ impl Default for InputConfig {
             width: NETWORK_SIZE.width,
             height: NETWORK_SIZE.height,
             roll_before_resize: true,
+            canonical_phase: false,
         }
     }
 }
@@ -261,10 +275,33 @@ impl TrainRadarConfig {
                 i.width, i.height, NETWORK_SIZE.width, NETWORK_SIZE.height
             )));
         }
+        if i.canonical_phase && !i.width.is_multiple_of(self.width_stride()) {
+            return Err(bad(format!(
+                "[input] canonical_phase needs a width that is a multiple of the network's width stride {} (width {})",
+                self.width_stride(),
+                i.width
+            )));
+        }
         if self.eval.batch_size == 0 {
             return Err(bad("[eval] batch_size must be at least 1".into()));
         }
         Ok(())
+    }
+
+    /// The network's total stride along azimuth, in input columns: its descriptor is
+    /// exactly invariant to input rolls by multiples of it (RadarLoc: conv0 × four
+    /// stride-2 levels; VGG-16: four 2 × 2 poolings).
+    pub fn width_stride(&self) -> usize {
+        match self.network {
+            RadarModelKind::Radarloc => self.model.size_multiple(),
+            RadarModelKind::Vgg16Netvlad => self.vgg.min_size(),
+        }
+    }
+
+    /// The canonicalisation period of the network inputs: the width stride when
+    /// [`InputConfig::canonical_phase`] is on.
+    pub fn canonical_period(&self) -> Option<usize> {
+        self.input.canonical_phase.then(|| self.width_stride())
     }
 }
 
@@ -414,6 +451,7 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
         encoder: &encoder,
         input: cfg.input,
         normalize: cfg.normalize,
+        canonical_period: cfg.canonical_period(),
     }];
     for (dir, enc, other) in &others {
         let mut method = other.network.method_name().to_string();
@@ -430,6 +468,7 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
             encoder: enc,
             input: other.input,
             normalize: other.normalize,
+            canonical_period: other.canonical_period(),
         });
     }
     // Table order: VGG-16/NetVLAD rows before RadarLoc rows (the paper's Table 2).
@@ -552,23 +591,51 @@ fn load_sets(root: &Path, kind: DatasetKind, cfg: &TrainRadarConfig) -> Result<V
     }
 }
 
+/// How [`read_input`] turns a prepared image into a network input.
+#[derive(Debug, Clone, Copy)]
+struct InputTransform {
+    /// Azimuth roll in columns of the prepared 384-column image.
+    roll: isize,
+    /// Mirror the azimuth axis (the training batch flip).
+    flip: bool,
+    /// Canonicalise the azimuth phase modulo this period (input columns).
+    canonical_period: Option<usize>,
+}
+
 /// Reads one network input image (downsampled further if the input is smaller), rolled
-/// along azimuth by `roll` columns of the prepared 384-column image: before the
-/// downsampling with `roll_before_resize`, else rounded to whole input columns after it.
-fn read_input(reading: &Reading, input: InputConfig, roll: isize) -> Result<PolarImage<u8>> {
+/// along azimuth by `t.roll` columns of the prepared 384-column image (before the
+/// downsampling with `roll_before_resize`, else rounded to whole input columns after it),
+/// then flipped and phase-canonicalised at the input resolution as `t` says.
+fn read_input(reading: &Reading, input: InputConfig, t: InputTransform) -> Result<PolarImage<u8>> {
     let path = reading.derived_path(&NETWORK_SIZE.folder_name());
-    let mut img = read_downsampled(&path, NETWORK_SIZE.width, NETWORK_SIZE.height)?;
+    let img = read_downsampled(&path, NETWORK_SIZE.width, NETWORK_SIZE.height)?;
+    input_image(img, input, t)
+}
+
+/// [`read_input`] after the read: a prepared 384 × 128 image to a network input.
+fn input_image(
+    mut img: PolarImage<u8>,
+    input: InputConfig,
+    t: InputTransform,
+) -> Result<PolarImage<u8>> {
     let same = input.width == NETWORK_SIZE.width && input.height == NETWORK_SIZE.height;
     if input.roll_before_resize || same {
-        roll_azimuth_in_place(&mut img, roll);
+        roll_azimuth_in_place(&mut img, t.roll);
     }
-    if same {
-        return Ok(img);
-    }
-    let mut out = resize_area(&img, input.width, input.height)?;
-    if !input.roll_before_resize {
-        let cols = (roll as f64 * input.width as f64 / NETWORK_SIZE.width as f64).round();
+    let mut out = if same {
+        img
+    } else {
+        resize_area(&img, input.width, input.height)?
+    };
+    if !input.roll_before_resize && !same {
+        let cols = (t.roll as f64 * input.width as f64 / NETWORK_SIZE.width as f64).round();
         roll_azimuth_in_place(&mut out, cols as isize);
+    }
+    if t.flip {
+        flip_azimuth_in_place(&mut out);
+    }
+    if let Some(p) = t.canonical_period {
+        canonicalize_azimuth_phase_in_place(&mut out, p)?;
     }
     Ok(out)
 }
@@ -597,6 +664,7 @@ struct RadarImages {
     augment: RadarAugmentConfig,
     normalize: NormalizeConfig,
     input: InputConfig,
+    canonical_period: Option<usize>,
 }
 
 impl RadarImages {
@@ -606,11 +674,17 @@ impl RadarImages {
             augment: cfg.augment,
             normalize: cfg.normalize,
             input: cfg.input,
+            canonical_period: cfg.canonical_period(),
         }
     }
 
     fn load_batch(&self, indices: &[usize], seed: Option<u64>) -> Result<Tensor> {
-        let mut images = indices
+        // One flip decision per batch (before the phase canonicalisation, which it would
+        // otherwise undo).
+        let flip = seed.is_some_and(|s| {
+            ChaCha8Rng::seed_from_u64(s).random::<f32>() < self.augment.flip_probability
+        });
+        let images = indices
             .par_iter()
             .enumerate()
             .map(|(k, &i)| {
@@ -628,24 +702,32 @@ impl RadarImages {
                         // erase + speckle on the input.
                         let m = max_roll_columns(&self.augment);
                         let roll = if m > 0 { rng.random_range(-m..=m) } else { 0 };
-                        let img = read_input(reading, self.input, roll as isize)?;
+                        let t = InputTransform {
+                            roll: roll as isize,
+                            flip,
+                            canonical_period: self.canonical_period,
+                        };
+                        let img = read_input(reading, self.input, t)?;
                         let rest = RadarAugmentConfig {
                             max_roll_deg: 0.0,
                             ..self.augment
                         };
                         Ok(train_transform(&img, &rest, &self.normalize, &mut rng)?.0)
                     }
-                    None => Ok(normalize(
-                        &read_input(reading, self.input, 0)?,
-                        &self.normalize,
-                    )?),
+                    None => {
+                        let t = InputTransform {
+                            roll: 0,
+                            flip: false,
+                            canonical_period: self.canonical_period,
+                        };
+                        Ok(normalize(
+                            &read_input(reading, self.input, t)?,
+                            &self.normalize,
+                        )?)
+                    }
                 }
             })
             .collect::<Result<Vec<_>>>()?;
-        if let Some(s) = seed {
-            let mut rng = ChaCha8Rng::seed_from_u64(s);
-            random_flip_batch(&mut images, self.augment.flip_probability, &mut rng);
-        }
         to_batch(&images, self.input)
     }
 }
@@ -1009,6 +1091,7 @@ struct Learned<'a> {
     encoder: &'a RadarEncoder,
     input: InputConfig,
     normalize: NormalizeConfig,
+    canonical_period: Option<usize>,
 }
 
 /// Descriptors of readings (eval mode), each rolled by its shift (prepared-image columns).
@@ -1024,8 +1107,12 @@ fn descriptors(
         let images = chunk
             .par_iter()
             .map(|&i| {
-                let roll = shifts.and_then(|s| s.get(i)).copied().unwrap_or(0);
-                let img = read_input(&readings[i], model.input, roll as isize)?;
+                let t = InputTransform {
+                    roll: shifts.and_then(|s| s.get(i)).copied().unwrap_or(0) as isize,
+                    flip: false,
+                    canonical_period: model.canonical_period,
+                };
+                let img = read_input(&readings[i], model.input, t)?;
                 Ok(normalize(&img, &model.normalize)?)
             })
             .collect::<Result<Vec<_>>>()?;
@@ -1190,5 +1277,106 @@ mod tests {
             ..TrainRadarConfig::default()
         };
         assert!(c.validate().is_err());
+    }
+
+    /// Descriptors (eval mode, freshly initialised network) of a random prepared image
+    /// rolled by `rolls` prepared-image columns, through the evaluation's input path.
+    fn rolled_descriptors(cfg: &TrainRadarConfig, rolls: &[isize]) -> Vec<Vec<f32>> {
+        cfg.validate().unwrap();
+        let enc = RadarEncoder::new(cfg, 3).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (w, h) = (NETWORK_SIZE.width, NETWORK_SIZE.height);
+        let data: Vec<u8> = (0..w * h).map(|_| rng.random::<u8>()).collect();
+        let img = PolarImage::from_vec(h, w, data).unwrap();
+        let images: Vec<PolarImage<f32>> = rolls
+            .iter()
+            .map(|&roll| {
+                let t = InputTransform {
+                    roll,
+                    flip: false,
+                    canonical_period: cfg.canonical_period(),
+                };
+                let x = input_image(img.clone(), cfg.input, t).unwrap();
+                normalize(&x, &cfg.normalize).unwrap()
+            })
+            .collect();
+        let d = enc.describe(&images, cfg.input).unwrap();
+        d.chunks(enc.descriptor_dim())
+            .map(<[f32]>::to_vec)
+            .collect()
+    }
+
+    /// ‖a − b‖ / ‖a‖.
+    fn relative_diff(a: &[f32], b: &[f32]) -> f32 {
+        let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+        let n: f32 = a.iter().map(|x| x * x).sum();
+        (d / n).sqrt()
+    }
+
+    #[test]
+    fn canonical_phase_makes_descriptors_invariant_to_every_column_roll() {
+        // RadarLoc at 384 × 64 (stride 32; rolls in input columns = prepared columns) and
+        // VGG-16/NetVLAD at 96 × 32 (stride 16; rolls of 4 prepared columns = 1 input
+        // column, applied after the resize).
+        let radarloc = TrainRadarConfig {
+            input: InputConfig {
+                width: 384,
+                height: 64,
+                ..InputConfig::default()
+            },
+            ..TrainRadarConfig::default()
+        };
+        let vgg = TrainRadarConfig {
+            network: RadarModelKind::Vgg16Netvlad,
+            input: InputConfig {
+                width: 96,
+                height: 32,
+                roll_before_resize: false,
+                canonical_phase: false,
+            },
+            ..TrainRadarConfig::default()
+        };
+        for (base, scale) in [(radarloc, 1isize), (vgg, 4)] {
+            let rolls: Vec<isize> = [0, 1, 7, 31, 100].iter().map(|r| r * scale).collect();
+            let mut on = base.clone();
+            on.input.canonical_phase = true;
+            let d_on = rolled_descriptors(&on, &rolls);
+            let d_off = rolled_descriptors(&base, &rolls);
+            let name = base.network.name();
+            for k in 1..rolls.len() {
+                let on_diff = relative_diff(&d_on[0], &d_on[k]);
+                let off_diff = relative_diff(&d_off[0], &d_off[k]);
+                eprintln!(
+                    "{name} roll {}: on {on_diff:.1e}, off {off_diff:.1e}",
+                    rolls[k]
+                );
+                assert!(on_diff < 1e-5, "{name} roll {}: on {on_diff}", rolls[k]);
+                assert!(off_diff > 1e-3, "{name} roll {}: off {off_diff}", rolls[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn canonical_phase_needs_a_width_multiple_of_the_stride() {
+        let c = TrainRadarConfig {
+            network: RadarModelKind::Vgg16Netvlad,
+            input: InputConfig {
+                width: 104,
+                height: 32,
+                roll_before_resize: false,
+                canonical_phase: true,
+            },
+            ..TrainRadarConfig::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("width stride 16"), "{e}");
+        let ok = TrainRadarConfig {
+            input: InputConfig {
+                canonical_phase: false,
+                ..c.input
+            },
+            ..c
+        };
+        ok.validate().unwrap();
     }
 }

@@ -37,6 +37,10 @@
 //! * Augmentation (explicit RNG): [`augment_image`], [`random_roll`], [`random_erase`],
 //!   [`speckle_noise`], [`random_flip_batch`], [`roll_azimuth`] with
 //!   [`RadarAugmentConfig`]; [`train_transform`] chains u8 → augmented, normalised f32.
+//! * Azimuth phase canonicalisation (our addition beyond the paper):
+//!   [`canonicalize_azimuth_phase_in_place`] rolls an image by its canonical phase modulo a
+//!   network's width stride, so that a network exactly invariant to rolls by multiples of
+//!   its stride becomes exactly invariant to every integer column roll.
 //! * Cartesian view: [`render_cartesian`] with [`CartesianConfig`] (angle 0 up or along +x;
 //!   MulRan azimuth counter-clockwise, RobotCar clockwise).
 //! * PNG I/O: [`read_gray8_png`], [`write_gray_png_atomic`] (temp file + rename),
@@ -81,6 +85,7 @@ mod decode;
 mod error;
 mod image;
 mod normalize;
+mod phase;
 mod png_io;
 mod resize;
 mod scan;
@@ -98,6 +103,10 @@ pub use decode::{
 pub use error::{PolarError, Result};
 pub use image::PolarImage;
 pub use normalize::{normalize, normalize_unit_in_place, to_unit, NormalizeConfig};
+pub use phase::{
+    canonical_azimuth_phase, canonicalize_azimuth_phase_in_place, folded_column_sums,
+    max_rotation_start,
+};
 pub use png_io::{
     decode_gray8_png, encode_gray8_png, read_downsampled, read_gray8_png, write_gray_png_atomic,
     write_polar_png_atomic, Gray8,
