@@ -8,12 +8,20 @@
 //!
 //! Tensor: the tensor named `x` (or the only tensor) of a safetensors file, shape
 //! `(B, 1, 128, 384)`, any float dtype (computed in f32).
+//!
+//! A `train-radar` run ([`EmbedOptions::from_run`], `embed-radar --run DIR`) is embedded
+//! exactly as its evaluation did: its `weights.safetensors`, and from its `config.toml` the
+//! network, the normalisation, the input size (the 384 × 128 images area-downsampled to
+//! it; a tensor must already have it) and the azimuth phase canonicalisation
+//! (`[input] canonical_phase`, images only, since it needs the u8 column sums).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 pub use radarloc_polar::NormalizeConfig;
-use radarloc_polar::{normalize, read_downsampled};
+use radarloc_polar::{
+    canonicalize_azimuth_phase_in_place, normalize, read_downsampled, resize_area,
+};
 use radarloc_radar_net::candle_core::{DType, Device, Tensor};
 use radarloc_radar_net::weights::load_radarloc;
 use radarloc_radar_net::RadarLoc;
@@ -50,6 +58,74 @@ pub struct EmbedOptions {
     pub network: RadarLocConfig,
     /// Image normalisation (images only).
     pub normalize: NormalizeConfig,
+    /// Network input size and phase canonicalisation.
+    pub preprocess: EmbedPreprocess,
+}
+
+/// How images become network inputs (the published weights: [`EmbedPreprocess::default`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EmbedPreprocess {
+    /// Input azimuth columns (≤ 384; images are area-downsampled to it).
+    pub width: usize,
+    /// Input range rows (≤ 128).
+    pub height: usize,
+    /// Roll every image by its canonical azimuth phase modulo this period (input columns)
+    /// after the downsampling, as a run trained with `[input] canonical_phase` did.
+    pub canonical_period: Option<usize>,
+}
+
+impl Default for EmbedPreprocess {
+    /// 384 × 128, no canonicalisation.
+    fn default() -> Self {
+        Self {
+            width: INPUT_WIDTH,
+            height: INPUT_HEIGHT,
+            canonical_period: None,
+        }
+    }
+}
+
+impl EmbedOptions {
+    /// Options that embed with a `train-radar` run's trained RadarLoc exactly as its
+    /// evaluation did: `run/weights.safetensors`, and the network, normalisation, input
+    /// size and phase canonicalisation of `run/config.toml`.
+    pub fn from_run(
+        run: &Path,
+        input: EmbedInput,
+        out: PathBuf,
+        batch_size: usize,
+    ) -> Result<Self> {
+        let config = run.join(crate::train_radar::CONFIG_FILE);
+        if !config.is_file() {
+            return Err(ExperimentError::Invalid(format!(
+                "{}: no such file (not a train-radar run folder)",
+                config.display()
+            )));
+        }
+        let cfg: crate::train_radar::TrainRadarConfig =
+            crate::config::load_toml_or_default(Some(&config))?;
+        if cfg.network != crate::train_radar::RadarModelKind::Radarloc {
+            return Err(ExperimentError::Invalid(format!(
+                "{}: the run trained {}, embed-radar embeds RadarLoc",
+                config.display(),
+                cfg.network.name()
+            )));
+        }
+        cfg.validate()?;
+        Ok(Self {
+            weights: run.join(crate::train_radar::WEIGHTS_FILE),
+            input,
+            out,
+            batch_size,
+            network: cfg.model.clone(),
+            normalize: cfg.normalize,
+            preprocess: EmbedPreprocess {
+                width: cfg.input.width,
+                height: cfg.input.height,
+                canonical_period: cfg.canonical_period(),
+            },
+        })
+    }
 }
 
 /// What [`embed_radar`] wrote.
@@ -117,20 +193,32 @@ fn list_pngs(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-/// Reads and normalises one batch of scans into a (B, 1, 128, 384) f32 tensor.
-fn image_batch(files: &[PathBuf], norm: &NormalizeConfig) -> Result<Tensor> {
-    let mut data = Vec::with_capacity(files.len() * INPUT_HEIGHT * INPUT_WIDTH);
+/// Reads, downsamples, canonicalises and normalises one batch of 384 × 128 scans into a
+/// (B, 1, height, width) f32 tensor.
+fn image_batch(files: &[PathBuf], norm: &NormalizeConfig, pre: &EmbedPreprocess) -> Result<Tensor> {
+    let mut data = Vec::with_capacity(files.len() * pre.height * pre.width);
     for f in files {
-        let img = read_downsampled(f, INPUT_WIDTH, INPUT_HEIGHT)?;
+        let mut img = read_downsampled(f, INPUT_WIDTH, INPUT_HEIGHT)?;
+        if (pre.width, pre.height) != (INPUT_WIDTH, INPUT_HEIGHT) {
+            img = resize_area(&img, pre.width, pre.height)?;
+        }
+        if let Some(p) = pre.canonical_period {
+            canonicalize_azimuth_phase_in_place(&mut img, p)?;
+        }
         data.extend_from_slice(normalize(&img, norm)?.data());
     }
-    let shape = (files.len(), 1, INPUT_HEIGHT, INPUT_WIDTH);
+    let shape = (files.len(), 1, pre.height, pre.width);
     Tensor::from_vec(data, shape, &Device::Cpu).map_err(candle_err(Path::new("image batch")))
 }
 
 /// The input tensor of a safetensors file: `x`, or the only tensor; checked for shape
 /// (B, 1, 128, 384) and finite values, converted to f32.
 pub fn read_input_tensor(path: &Path) -> Result<Tensor> {
+    read_input_tensor_of_size(path, INPUT_HEIGHT, INPUT_WIDTH)
+}
+
+/// [`read_input_tensor`] for an input of `height` × `width`.
+fn read_input_tensor_of_size(path: &Path, height: usize, width: usize) -> Result<Tensor> {
     let mut map = radarloc_radar_net::candle_core::safetensors::load(path, &Device::Cpu)
         .map_err(candle_err(path))?;
     let x = match map.remove("x") {
@@ -149,9 +237,9 @@ pub fn read_input_tensor(path: &Path) -> Result<Tensor> {
         }
     };
     let dims = x.dims().to_vec();
-    if !matches!(dims.as_slice(), &[b, 1, INPUT_HEIGHT, INPUT_WIDTH] if b > 0) {
+    if !matches!(dims.as_slice(), &[b, 1, h, w] if b > 0 && h == height && w == width) {
         return Err(ExperimentError::Invalid(format!(
-            "{}: input tensor has shape {dims:?}, expected (B, 1, {INPUT_HEIGHT}, {INPUT_WIDTH}) with B > 0",
+            "{}: input tensor has shape {dims:?}, expected (B, 1, {height}, {width}) with B > 0",
             path.display()
         )));
     }
@@ -168,14 +256,14 @@ pub fn read_input_tensor(path: &Path) -> Result<Tensor> {
         .and_then(|t| t.to_vec1::<f32>())
         .map_err(candle_err(path))?;
     if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
-        let per = INPUT_HEIGHT * INPUT_WIDTH;
+        let per = height * width;
         return Err(ExperimentError::Invalid(format!(
             "{}: input tensor holds a non-finite value ({}) at batch {}, row {}, column {}",
             path.display(),
             flat[i],
             i / per,
-            (i % per) / INPUT_WIDTH,
-            i % INPUT_WIDTH
+            (i % per) / width,
+            i % width
         )));
     }
     Ok(x)
@@ -207,10 +295,24 @@ pub fn embed_radar(options: &EmbedOptions) -> Result<EmbedSummary> {
         ));
     }
     options.normalize.validate()?;
+    let pre = &options.preprocess;
+    if pre.width == 0 || pre.height == 0 || pre.width > INPUT_WIDTH || pre.height > INPUT_HEIGHT {
+        return Err(ExperimentError::Invalid(format!(
+            "input size {} × {} must be positive and at most {INPUT_WIDTH} × {INPUT_HEIGHT}",
+            pre.width, pre.height
+        )));
+    }
+    if let (EmbedInput::Tensor(path), Some(_)) = (&options.input, pre.canonical_period) {
+        return Err(ExperimentError::Invalid(format!(
+            "{}: the model canonicalises the azimuth phase of its u8 input images, so it \
+             embeds image folders (--images), not normalised tensors",
+            path.display()
+        )));
+    }
     let net = load_radarloc(&options.weights, &options.network, DType::F32, &Device::Cpu)?;
     let (desc, names) = match &options.input {
         EmbedInput::Tensor(path) => {
-            let x = read_input_tensor(path)?;
+            let x = read_input_tensor_of_size(path, pre.height, pre.width)?;
             let b = x.dim(0).map_err(candle_err(path))?;
             let mut parts = Vec::new();
             for start in (0..b).step_by(options.batch_size) {
@@ -224,7 +326,10 @@ pub fn embed_radar(options: &EmbedOptions) -> Result<EmbedSummary> {
             let files = list_pngs(dir)?;
             let mut parts = Vec::new();
             for chunk in files.chunks(options.batch_size) {
-                parts.push(descriptors(&net, &image_batch(chunk, &options.normalize)?)?);
+                parts.push(descriptors(
+                    &net,
+                    &image_batch(chunk, &options.normalize, pre)?,
+                )?);
                 log::debug!(
                     "embedded {} / {} scans",
                     parts.len() * options.batch_size,
@@ -297,6 +402,7 @@ mod tests {
             batch_size: 3,
             network: RadarLocConfig::default(),
             normalize: NormalizeConfig::default(),
+            preprocess: EmbedPreprocess::default(),
         }
     }
 
@@ -450,6 +556,88 @@ mod tests {
             msg(&no_weights)
         );
         assert!(!t.join("d.npy").exists());
+        Ok(())
+    }
+
+    /// A run folder holding the fixture weights and a config with the given input.
+    fn fake_run(dir: &Path, fx: &Path, input: &str, network: &str) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        std::fs::copy(
+            fx.join("torch/radarloc_random.safetensors"),
+            dir.join(crate::train_radar::WEIGHTS_FILE),
+        )?;
+        std::fs::write(
+            dir.join(crate::train_radar::CONFIG_FILE),
+            format!("network = \"{network}\"\n[input]\n{input}\n"),
+        )?;
+        Ok(())
+    }
+
+    #[test]
+    fn a_run_with_canonical_phase_embeds_rolled_scans_identically() -> anyhow::Result<()> {
+        let Some(fx) = fixtures() else { return Ok(()) };
+        let tmp = tempfile::tempdir()?;
+        let t = tmp.path();
+        // One fixture scan and its copies rolled by 7 and 100 azimuth columns.
+        let scans = t.join("scans");
+        std::fs::create_dir(&scans)?;
+        let png = fx.join("opencv/mulran_1567410201812840928_384x128.png");
+        let img = read_downsampled(&png, INPUT_WIDTH, INPUT_HEIGHT)?;
+        for (name, roll) in [("a.png", 0), ("b.png", 7), ("c.png", 100)] {
+            radarloc_polar::write_polar_png_atomic(
+                &scans.join(name),
+                &radarloc_polar::roll_azimuth(&img, roll),
+            )?;
+        }
+        let mut diffs = Vec::new();
+        for canonical in [true, false] {
+            let run = t.join(format!("run-{canonical}"));
+            fake_run(
+                &run,
+                &fx,
+                &format!("width = 384\nheight = 64\ncanonical_phase = {canonical}"),
+                "radarloc",
+            )?;
+            let out = t.join(format!("d-{canonical}.npy"));
+            let opts =
+                EmbedOptions::from_run(&run, EmbedInput::Images(scans.clone()), out.clone(), 2)?;
+            assert_eq!(opts.preprocess.height, 64);
+            assert_eq!(opts.preprocess.canonical_period, canonical.then_some(32));
+            let s = embed_radar(&opts)?;
+            assert_eq!((s.count, s.dim), (3, 256));
+            let d = Tensor::read_npy(&out)?;
+            let a = d.narrow(0, 0, 1)?;
+            let worst = [1, 2]
+                .iter()
+                .map(|&k| rel_to_max(&d.narrow(0, k, 1)?, &a))
+                .collect::<anyhow::Result<Vec<f64>>>()?
+                .into_iter()
+                .fold(0.0, f64::max);
+            eprintln!("canonical_phase = {canonical}: rolled vs unrolled rel_to_max {worst:.2e}");
+            diffs.push(worst);
+        }
+        assert!(diffs[0] < 1e-5, "{diffs:?}");
+        assert!(diffs[1] > 1e-3, "{diffs:?}");
+
+        // A tensor input cannot be canonicalised; a VGG run is not RadarLoc.
+        let run = t.join("run-true");
+        let opts = EmbedOptions::from_run(
+            &run,
+            EmbedInput::Tensor(fx.join("torch/inputs.safetensors")),
+            t.join("x.npy"),
+            2,
+        )?;
+        let e = embed_radar(&opts).unwrap_err().to_string();
+        assert!(e.contains("--images"), "{e}");
+        let vgg = t.join("vgg");
+        fake_run(&vgg, &fx, "width = 96\nheight = 32", "vgg16-netvlad")?;
+        let e = EmbedOptions::from_run(&vgg, EmbedInput::Images(scans), t.join("y.npy"), 2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("vgg16-netvlad") && e.contains("config.toml"),
+            "{e}"
+        );
         Ok(())
     }
 }
