@@ -69,6 +69,22 @@ impl CylConv2d {
         CylConvGeom::new(x, self.weight.dims(), self.stride, self.pad)
     }
 
+    /// The convolution as a unit of a fused train-mode chain.
+    fn spec(&self) -> candle_core::Result<kernels::ConvSpec> {
+        let &[co, ci, k, _] = self.weight.dims() else {
+            candle_core::bail!("CylConv2d: weight is not 4-D: {:?}", self.weight.dims())
+        };
+        if self.pad != k / 2 {
+            candle_core::bail!("CylConv2d: fused chains need padding k / 2, got {}", self.pad)
+        }
+        Ok(kernels::ConvSpec {
+            ci,
+            co,
+            k,
+            stride: self.stride,
+        })
+    }
+
     /// Inference forward of `x` (geometry `g`) into `out` with `epi`.
     fn infer_into<T: kernels::Elem>(
         &self,
@@ -196,6 +212,14 @@ impl BatchNorm2d {
                 }
             }
         }
+    }
+
+    /// Running-statistics update from a fused chain's batch statistics.
+    fn update_from(&self, s: &kernels::BnStats, like: &Tensor) -> candle_core::Result<()> {
+        let (dev, dt) = (like.device(), self.running_mean.dtype());
+        let mean = Tensor::from_slice(&s.mean, s.mean.len(), dev)?.to_dtype(dt)?;
+        let var = Tensor::from_slice(&s.var, s.var.len(), dev)?.to_dtype(dt)?;
+        self.update_running(&mean, &var, s.n as f64)
     }
 
     /// Eval-mode scale and shift per channel: `y = x · scale + shift`.
@@ -552,13 +576,87 @@ impl RadarLoc {
         if !train && self.inference_supported(x) {
             return self.forward_inference(x);
         }
+        if train && self.inference_supported(x) && self.blocks.len() == 4 {
+            return self.forward_train_fused(x);
+        }
         self.forward_graph_t(x, train)
     }
 
-    /// Descriptors through candle ops with autograd (both modes).
+    /// Descriptors through candle ops with autograd (both modes), one op per layer.
     pub fn forward_graph_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let s = self.stages_t(x, train)?;
         Ok(self.pooling.forward(&s.fpn)?)
+    }
+
+    /// Train-mode descriptors with the trunk as two fused autograd nodes
+    /// ([`kernels::train_chain`]: conv0 + blocks 1–3, then block 4), the FPN head and GeM
+    /// as candle ops. Same result, gradients and running-statistics update as
+    /// `forward_graph_t(x, true)` up to rounding; taken by `forward_t(x, true)` for the
+    /// published variant with the custom kernels on CPU (f32/f64).
+    pub fn forward_train_fused(&self, x: &Tensor) -> Result<Tensor> {
+        self.check_input(x)?;
+        if !self.inference_supported(x) || self.blocks.len() != 4 {
+            return Err(RadarNetError::Input {
+                shape: x.dims().to_vec(),
+                dtype: x.dtype(),
+                reason: "the fused training path needs the custom kernels, the published variant with four blocks and a CPU f32/f64 tensor".into(),
+            });
+        }
+        let &[b, _, h, w] = x.dims() else {
+            unreachable!("check_input accepted a non-4-D tensor")
+        };
+        let m = self.cfg.size_multiple();
+        if b * (h / m) * (w / m) < 2 {
+            return Err(RadarNetError::Input {
+                shape: x.dims().to_vec(),
+                dtype: x.dtype(),
+                reason: "train mode needs more than one value per channel in the last block (a larger batch or image)".into(),
+            });
+        }
+        let b3 = self.chain(x, true, &self.blocks[..3])?;
+        let b4 = self.chain(&b3, false, &self.blocks[3..])?;
+        let z = self.lateral4.forward(&b4)?;
+        let z = kernels::conv_transpose_k_eq_s(&z, &self.tconv_weight)?;
+        let z = z.broadcast_add(&self.tconv_bias.reshape((1, (), 1, 1))?)?;
+        let fpn = (z + self.lateral3.forward(&b3)?)?;
+        Ok(self.pooling.forward(&fpn)?)
+    }
+
+    /// One fused train-mode node: the stem (when `stem`) and `blocks`, with the
+    /// running-statistics update of their BatchNorms.
+    fn chain(&self, x: &Tensor, stem: bool, blocks: &[BasicBlock]) -> candle_core::Result<Tensor> {
+        let mut units = Vec::new();
+        let mut parts = Vec::new();
+        let mut bns = Vec::new();
+        let conv_bn = |c: &CylConv2d, bn: &'_ BatchNorm2d, parts: &mut Vec<Tensor>| {
+            parts.extend([c.weight.flatten_all()?, bn.weight.clone(), bn.bias.clone()]);
+            c.spec()
+        };
+        if stem {
+            units.push(kernels::Unit::Stem(conv_bn(&self.conv0, &self.bn0, &mut parts)?));
+            bns.push(&self.bn0);
+        }
+        for blk in blocks {
+            let conv1 = conv_bn(&blk.conv1, &blk.bn1, &mut parts)?;
+            let conv2 = conv_bn(&blk.conv2, &blk.bn2, &mut parts)?;
+            let ds = conv_bn(&blk.ds_conv, &blk.ds_bn, &mut parts)?;
+            units.push(kernels::Unit::Block { conv1, conv2, ds });
+            bns.extend([&blk.bn1, &blk.bn2, &blk.ds_bn]);
+        }
+        let pack = Tensor::cat(&parts, 0)?;
+        let eps = self.bn0.eps;
+        let (y, stats) = kernels::train_chain(x, &pack, &units, eps)?;
+        if stats.len() != bns.len() {
+            candle_core::bail!(
+                "train chain returned {} BatchNorm statistics for {} layers",
+                stats.len(),
+                bns.len()
+            )
+        }
+        for (bn, s) in bns.iter().zip(&stats) {
+            bn.update_from(s, x)?;
+        }
+        Ok(y)
     }
 
     fn inference_supported(&self, x: &Tensor) -> bool {

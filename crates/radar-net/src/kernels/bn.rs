@@ -59,6 +59,29 @@ fn channel_sums<T: WithDType>(
     out
 }
 
+/// Batch mean and biased variance per channel of a `(B, C, hw)` tensor (two-pass, f64);
+/// `n = B · hw`.
+pub(crate) fn channel_stats<T: WithDType>(
+    x: &[T],
+    c: usize,
+    hw: usize,
+    n: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    let zero = T::from_f64(0.0);
+    let mean: Vec<f64> = channel_sums(x, c, hw, |_, p| lanes3(p, p, p, |v, _, _| (v, zero)).0)
+        .iter()
+        .map(|s| s / n)
+        .collect();
+    let var = channel_sums(x, c, hw, |ch, p| {
+        let m = T::from_f64(mean[ch]);
+        lanes3(p, p, p, |v, _, _| ((v - m) * (v - m), zero)).0
+    })
+    .iter()
+    .map(|v| v / n)
+    .collect();
+    (mean, var)
+}
+
 /// `(x) -> (2, C)`: batch mean and biased variance per channel (two-pass, f64).
 struct ChannelStats;
 
@@ -71,20 +94,8 @@ impl CustomOp1 for ChannelStats {
         let (b, c, hw) = dims4(l, self.name())?;
         let n = (b * hw) as f64;
         fn run<T: WithDType>(x: &[T], c: usize, hw: usize, n: f64) -> Vec<T> {
-            let zero = T::from_f64(0.0);
-            let mean: Vec<f64> =
-                channel_sums(x, c, hw, |_, p| lanes3(p, p, p, |v, _, _| (v, zero)).0)
-                    .iter()
-                    .map(|s| s / n)
-                    .collect();
-            let var = channel_sums(x, c, hw, |ch, p| {
-                let m = T::from_f64(mean[ch]);
-                lanes3(p, p, p, |v, _, _| ((v - m) * (v - m), zero)).0
-            });
-            mean.iter()
-                .chain(var.iter().map(|v| v / n).collect::<Vec<_>>().iter())
-                .map(|&v| T::from_f64(v))
-                .collect()
+            let (mean, var) = channel_stats(x, c, hw, n);
+            mean.iter().chain(&var).map(|&v| T::from_f64(v)).collect()
         }
         let out = match s {
             CpuStorage::F32(_) => CpuStorage::F32(run(slice::<f32>(s, l, self.name())?, c, hw, n)),
@@ -250,6 +261,126 @@ struct BnBwd {
     stage: BwdStage,
 }
 
+/// Backward sums of a (ReLU-masked when `relu`: the mask is `y > 0`) batch norm with
+/// statistics `mean`/`invstd`: `(Σ d, Σ d · xhat)` per channel, `d` = `dy` masked.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn bwd_sums<T: WithDType>(
+    x: &[T],
+    y: &[T],
+    dy: &[T],
+    mean: &[f64],
+    invstd: &[f64],
+    relu: bool,
+    c: usize,
+    hw: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let zero = T::from_f64(0.0);
+    let per: Vec<(f64, f64)> = map_chunks(x, hw, |i, xp| {
+        let r = i * hw..(i + 1) * hw;
+        let (yp, gp) = (&y[r.clone()], &dy[r]);
+        let (m, is) = (mean[i % c], invstd[i % c]);
+        let mt = T::from_f64(m);
+        let (s0, s1) = if relu {
+            lanes3(xp, yp, gp, |xv, yv, g| {
+                let d = if yv > zero { g } else { zero };
+                (d, d * (xv - mt))
+            })
+        } else {
+            lanes3(xp, yp, gp, |xv, _, g| (g, g * (xv - mt)))
+        };
+        (s0, s1 * is)
+    });
+    let (mut s0, mut s1) = (vec![0.0; c], vec![0.0; c]);
+    for (i, (a, b)) in per.iter().enumerate() {
+        s0[i % c] += a;
+        s1[i % c] += b;
+    }
+    (s0, s1)
+}
+
+/// What the input gradient of a batch norm needs besides the tensors: statistics,
+/// `gamma`, the backward sums of [`bwd_sums`], the count `n = B · hw`.
+pub(crate) struct BwdCoef<'a> {
+    pub mean: &'a [f64],
+    pub invstd: &'a [f64],
+    pub gamma: &'a [f64],
+    pub sum_dy: &'a [f64],
+    pub sum_dy_xhat: &'a [f64],
+    pub n: f64,
+    /// The statistics are the batch's own (train mode): the gradient flows through them.
+    pub batch_stats: bool,
+    pub relu: bool,
+}
+
+impl BwdCoef<'_> {
+    /// `dx` of one plane of channel `ch` (`dx` may be written while `dy` is read at the
+    /// same index only through [`BwdCoef::plane_in_place`]).
+    #[inline]
+    fn plane<T: WithDType>(&self, ch: usize, xp: &[T], yp: &[T], gp: &[T], dxp: &mut [T]) {
+        let zero = T::from_f64(0.0);
+        let relu = self.relu;
+        let is = self.invstd[ch];
+        let kt = T::from_f64(self.gamma[ch] * is);
+        if self.batch_stats {
+            // dx = k (d - mean(d) - xhat · mean(d · xhat)), xhat = (x - m) · is
+            let (mdy, mdyx) = (self.sum_dy[ch] / self.n, self.sum_dy_xhat[ch] / self.n);
+            let (mt, c0, c1) = (
+                T::from_f64(self.mean[ch]),
+                T::from_f64(mdy),
+                T::from_f64(is * mdyx),
+            );
+            for (o, ((&xv, &yv), &g)) in dxp.iter_mut().zip(xp.iter().zip(yp).zip(gp)) {
+                let d = if !relu || yv > zero { g } else { zero };
+                *o = kt * (d - c0 - (xv - mt) * c1);
+            }
+        } else {
+            for (o, (&yv, &g)) in dxp.iter_mut().zip(yp.iter().zip(gp)) {
+                let d = if !relu || yv > zero { g } else { zero };
+                *o = kt * d;
+            }
+        }
+    }
+
+    /// As [`BwdCoef::plane`] with `dy` overwritten by `dx`.
+    #[inline]
+    fn plane_in_place<T: WithDType>(&self, ch: usize, xp: &[T], yp: &[T], gp: &mut [T]) {
+        let zero = T::from_f64(0.0);
+        let relu = self.relu;
+        let is = self.invstd[ch];
+        let kt = T::from_f64(self.gamma[ch] * is);
+        let (mdy, mdyx) = if self.batch_stats {
+            (self.sum_dy[ch] / self.n, self.sum_dy_xhat[ch] / self.n)
+        } else {
+            (0.0, 0.0)
+        };
+        let (mt, c0, c1) = (
+            T::from_f64(self.mean[ch]),
+            T::from_f64(mdy),
+            T::from_f64(is * mdyx),
+        );
+        for (g, (&xv, &yv)) in gp.iter_mut().zip(xp.iter().zip(yp)) {
+            let d = if !relu || yv > zero { *g } else { zero };
+            *g = kt * (d - c0 - (xv - mt) * c1);
+        }
+    }
+
+    /// `dx` of a `(B, C, hw)` batch into `dx` (every element written).
+    pub(crate) fn input<T: WithDType>(&self, x: &[T], y: &[T], dy: &[T], c: usize, hw: usize, dx: &mut [T]) {
+        for_chunks_mut(dx, hw, |i, dxp| {
+            let r = i * hw..(i + 1) * hw;
+            self.plane(i % c, &x[r.clone()], &y[r.clone()], &dy[r], dxp);
+        });
+    }
+
+    /// `dx` of a `(B, C, hw)` batch written over `dy`.
+    pub(crate) fn input_in_place<T: WithDType>(&self, x: &[T], y: &[T], dy: &mut [T], c: usize, hw: usize) {
+        for_chunks_mut(dy, hw, |i, gp| {
+            let r = i * hw..(i + 1) * hw;
+            self.plane_in_place(i % c, &x[r.clone()], &y[r], gp);
+        });
+    }
+}
+
 impl BnBwd {
     fn run<T: WithDType>(
         &self,
@@ -260,63 +391,30 @@ impl BnBwd {
         c: usize,
         hw: usize,
     ) -> Vec<T> {
-        let zero = T::from_f64(0.0);
         let relu = self.op.relu;
-        let plane = |i: usize| {
-            let r = i * hw..(i + 1) * hw;
-            (&x[r.clone()], &y[r.clone()], &dy[r])
-        };
+        let (mean, invstd) = (&self.op.mean[..], &self.op.invstd[..]);
         match &self.stage {
             BwdStage::Sums => {
-                let per: Vec<(f64, f64)> = map_chunks(x, hw, |i, _| {
-                    let (xp, yp, gp) = plane(i);
-                    let (m, is) = (self.op.mean[i % c], self.op.invstd[i % c]);
-                    let mt = T::from_f64(m);
-                    let (s0, s1) = if relu {
-                        lanes3(xp, yp, gp, |xv, yv, g| {
-                            let d = if yv > zero { g } else { zero };
-                            (d, d * (xv - mt))
-                        })
-                    } else {
-                        lanes3(xp, yp, gp, |xv, _, g| (g, g * (xv - mt)))
-                    };
-                    (s0, s1 * is)
-                });
-                let mut out = vec![0.0; 2 * c];
-                for (i, (s0, s1)) in per.iter().enumerate() {
-                    out[i % c] += s0;
-                    out[c + i % c] += s1;
-                }
-                out.into_iter().map(T::from_f64).collect()
+                let (s0, s1) = bwd_sums(x, y, dy, mean, invstd, relu, c, hw);
+                s0.iter().chain(&s1).map(|&v| T::from_f64(v)).collect()
             }
             BwdStage::Input {
                 gamma,
                 sum_dy,
                 sum_dy_xhat,
             } => {
-                let n = (b * hw) as f64;
-                let mut dx = vec![zero; x.len()];
-                for_chunks_mut(&mut dx, hw, |i, dxp| {
-                    let (xp, yp, gp) = plane(i);
-                    let ch = i % c;
-                    let (m, is) = (self.op.mean[ch], self.op.invstd[ch]);
-                    let kt = T::from_f64(gamma[ch] * is);
-                    if self.op.batch_stats {
-                        // dx = k (d - mean(d) - xhat · mean(d · xhat)), xhat = (x - m) · is
-                        let (mdy, mdyx) = (sum_dy[ch] / n, sum_dy_xhat[ch] / n);
-                        let (mt, c0, c1) =
-                            (T::from_f64(m), T::from_f64(mdy), T::from_f64(is * mdyx));
-                        for (o, ((&xv, &yv), &g)) in dxp.iter_mut().zip(xp.iter().zip(yp).zip(gp)) {
-                            let d = if !relu || yv > zero { g } else { zero };
-                            *o = kt * (d - c0 - (xv - mt) * c1);
-                        }
-                    } else {
-                        for (o, (&yv, &g)) in dxp.iter_mut().zip(yp.iter().zip(gp)) {
-                            let d = if !relu || yv > zero { g } else { zero };
-                            *o = kt * d;
-                        }
-                    }
-                });
+                let coef = BwdCoef {
+                    mean,
+                    invstd,
+                    gamma,
+                    sum_dy,
+                    sum_dy_xhat,
+                    n: (b * hw) as f64,
+                    batch_stats: self.op.batch_stats,
+                    relu,
+                };
+                let mut dx = vec![T::from_f64(0.0); x.len()];
+                coef.input(x, y, dy, c, hw, &mut dx);
                 dx
             }
         }

@@ -231,19 +231,26 @@ fn im2col<T: Pooled>(g: &CylConvGeom, x: &[T], col: &mut [T], ld: usize, off: us
 }
 
 /// col2im of one image from columns `[off, off + Ho·Wo)` of `dcol` (row stride `ld`):
-/// `dx = scatter(dcol)` along the index maps of [`im2col`]; overwrites all of `dx`.
-fn col2im<T: Pooled>(g: &CylConvGeom, dcol: &[T], ld: usize, off: usize, dx: &mut [T]) {
+/// `dx = scatter(dcol)` along the index maps of [`im2col`]; overwrites all of `dx`, or
+/// adds to it when `acc`.
+fn col2im<T: Pooled>(g: &CylConvGeom, dcol: &[T], ld: usize, off: usize, dx: &mut [T], acc: bool) {
     let (k, s, npix, w, p) = (g.k, g.stride, g.npix(), g.w, g.pad);
     if k == 1 && p == 0 {
         // a strided 1 × 1 convolution reads each input pixel at most once: a plain scatter
-        dx.fill(T::from_f64(0.0));
+        if !acc {
+            dx.fill(T::from_f64(0.0));
+        }
         for ci in 0..g.ci {
             let src = &dcol[ci * ld + off..][..npix];
             let plane = &mut dx[ci * g.h * w..(ci + 1) * g.h * w];
             for (oh, row) in src.chunks_exact(g.wo).enumerate() {
                 let drow = &mut plane[oh * s * w..(oh * s + 1) * w];
                 for (d, &v) in drow.iter_mut().step_by(s).zip(row) {
-                    *d = v;
+                    if acc {
+                        *d += v;
+                    } else {
+                        *d = v;
+                    }
                 }
             }
         }
@@ -283,7 +290,13 @@ fn col2im<T: Pooled>(g: &CylConvGeom, dcol: &[T], ld: usize, off: usize, dx: &mu
                 }
                 &prow
             };
-            dst.copy_from_slice(&padded[p..p + w]);
+            if acc {
+                for (o, v) in dst.iter_mut().zip(&padded[p..p + w]) {
+                    *o += *v;
+                }
+            } else {
+                dst.copy_from_slice(&padded[p..p + w]);
+            }
             for (o, v) in dst[..p].iter_mut().zip(&padded[p + w..wpad]) {
                 *o += *v;
             }
@@ -435,6 +448,8 @@ pub(crate) trait Elem: Pooled {
     );
     /// `Σ max(v, eps)^p` over a plane, in f64.
     fn pow_sum(plane: &[Self], p: f64, eps: f64) -> f64;
+    /// Backward-weight ([`ConvAlgo::Auto`]'s choice of kernel).
+    fn conv_bwd_weight(g: &CylConvGeom, x: &[Self], dout: &[Self]) -> Vec<Self>;
 }
 
 impl Elem for f32 {
@@ -449,6 +464,13 @@ impl Elem for f32 {
             direct::fwd_into(g, x, w, out, epi)
         } else {
             fwd_into(g, x, w, out, epi)
+        }
+    }
+    fn conv_bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
+        if ConvAlgo::Auto.direct(g, DIRECT_BWDW_MIN_PIXELS) {
+            direct::bwd_weight(g, x, dout)
+        } else {
+            bwd_weight(g, x, dout)
         }
     }
     fn pow_sum(plane: &[f32], p: f64, eps: f64) -> f64 {
@@ -469,6 +491,9 @@ impl Elem for f64 {
         epi: &Epilogue<'_, f64>,
     ) {
         fwd_into(g, x, w, out, epi)
+    }
+    fn conv_bwd_weight(g: &CylConvGeom, x: &[f64], dout: &[f64]) -> Vec<f64> {
+        bwd_weight(g, x, dout)
     }
     fn pow_sum(plane: &[f64], p: f64, eps: f64) -> f64 {
         plane.iter().map(|&v| v.max(eps).powf(p)).sum()
@@ -519,43 +544,56 @@ pub(crate) fn fwd_into<T: Pooled>(
 /// Backward-input: `dx[b] = col2im(Wᵀ (CiKK × Co) · dout[b])`, several images per GEMM.
 pub(crate) fn bwd_input<T: Pooled>(g: &CylConvGeom, dout: &[T], w: &[T]) -> Vec<T> {
     let mut dx = vec![T::from_f64(0.0); g.b * g.in_img()];
+    bwd_input_into(g, dout, w, &mut dx, false);
+    dx
+}
+
+/// [`bwd_input`] into `dx` (`B × Ci × H × W`): overwrites every element, or adds to `dx`
+/// when `acc`.
+pub(crate) fn bwd_input_into<T: Pooled>(
+    g: &CylConvGeom,
+    dout: &[T],
+    w: &[T],
+    dx: &mut [T],
+    acc: bool,
+) {
     let (kd, npix) = (g.kdim(), g.npix());
-    per_group(
-        g,
-        dout,
-        g.out_img(),
-        &mut dx,
-        g.in_img(),
-        |_, dg, xg, par| {
-            let gi = dg.len() / g.out_img();
-            let gn = gi * npix;
-            let lhs = View::rm_t(w, kd);
-            let mut gathered;
-            let rhs: &[T] = if gi == 1 {
-                dg
+    per_group(g, dout, g.out_img(), dx, g.in_img(), |_, dg, xg, par| {
+        let gi = dg.len() / g.out_img();
+        let gn = gi * npix;
+        let lhs = View::rm_t(w, kd);
+        let mut gathered;
+        let rhs: &[T] = if gi == 1 {
+            dg
+        } else {
+            gathered = Scratch::take(g.co * gn);
+            gather_rows(dg, g.co, npix, &mut gathered);
+            &gathered
+        };
+        if g.is_pointwise() {
+            if gi == 1 {
+                matmul(kd, npix, g.co, xg, acc, lhs, View::rm(rhs, npix), par);
             } else {
-                gathered = Scratch::take(g.co * gn);
-                gather_rows(dg, g.co, npix, &mut gathered);
-                &gathered
-            };
-            if g.is_pointwise() {
-                if gi == 1 {
-                    matmul(kd, npix, g.co, xg, false, lhs, View::rm(rhs, npix), par);
+                let mut d = Scratch::take(kd * gn);
+                matmul(kd, gn, g.co, &mut d, false, lhs, View::rm(rhs, gn), par);
+                if acc {
+                    let mut t = Scratch::take(xg.len());
+                    scatter_rows(&d, kd, npix, &mut t);
+                    for (o, v) in xg.iter_mut().zip(t.iter()) {
+                        *o += *v;
+                    }
                 } else {
-                    let mut d = Scratch::take(kd * gn);
-                    matmul(kd, gn, g.co, &mut d, false, lhs, View::rm(rhs, gn), par);
                     scatter_rows(&d, kd, npix, xg);
                 }
-                return;
             }
-            let mut dcol = Scratch::take(kd * gn);
-            matmul(kd, gn, g.co, &mut dcol, false, lhs, View::rm(rhs, gn), par);
-            for (i, dxb) in xg.chunks_exact_mut(g.in_img()).enumerate() {
-                col2im(g, &dcol, gn, i * npix, dxb);
-            }
-        },
-    );
-    dx
+            return;
+        }
+        let mut dcol = Scratch::take(kd * gn);
+        matmul(kd, gn, g.co, &mut dcol, false, lhs, View::rm(rhs, gn), par);
+        for (i, dxb) in xg.chunks_exact_mut(g.in_img()).enumerate() {
+            col2im(g, &dcol, gn, i * npix, dxb, acc);
+        }
+    });
 }
 
 /// Backward-weight: `dW = Σ_b dout[b] (Co × HWo) · im2col(x[b])ᵀ`, several images per GEMM.

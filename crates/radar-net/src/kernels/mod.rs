@@ -7,6 +7,7 @@ mod eltwise;
 mod gemm_util;
 mod scratch;
 mod tconv;
+mod train;
 
 pub use bn::{batch_norm_eval, batch_norm_train};
 pub use conv::{
@@ -14,6 +15,7 @@ pub use conv::{
 };
 pub use eltwise::add_relu_fused;
 pub use tconv::{conv_transpose_k_eq_s, TConvGeom};
+pub use train::{pack_len, train_chain, BnStats, ConvSpec, Unit};
 
 pub(crate) use conv::{slice, Elem, Epilogue};
 pub(crate) use scratch::Scratch;
