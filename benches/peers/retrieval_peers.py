@@ -11,9 +11,11 @@
 
 Usage (2 threads, like the Rust bench on this 2-core machine):
     OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 MKL_NUM_THREADS=2 python retrieval_peers.py
+faiss uses OMP_NUM_THREADS threads (2 when unset).
 Prints one JSON object per line: {"name": ..., "seconds": median}.
 """
 import json
+import os
 import statistics
 import sys
 import time
@@ -86,7 +88,8 @@ def main():
             raise ImportError
         import faiss
 
-        faiss.omp_set_num_threads(2)
+        threads = int(os.environ.get("OMP_NUM_THREADS", "2"))
+        faiss.omp_set_num_threads(threads)
         nq, nb, d = 6000, 6000, 256
         xb = rng.standard_normal((nb, d)).astype("float32")
         xq = rng.standard_normal((nq, d)).astype("float32")
@@ -97,7 +100,7 @@ def main():
             idx.search(xq, 25)
 
         results.append({"name": "faiss_flat_l2_6000x6000x256_k25", "seconds": med(search, n=5, w=1),
-                        "version": faiss.__version__})
+                        "version": faiss.__version__, "threads": threads})
     except ImportError:
         if which != "scancontext":
             print("faiss not installed: skipping the kNN peer", file=sys.stderr)

@@ -1,9 +1,11 @@
 //! `cargo run --release -p radarloc-retrieval --example knn_profile -- [ROUNDS [QUERY_BLOCK
-//! MAP_BLOCK]]`: the kNN benchmark's workload (6 000 queries × 6 000 × 256-d N(0, 1), k = 25,
-//! index build included) in a loop, for `perf record` and block-size trials; prints the time
-//! of every round.
+//! MAP_BLOCK [KERNEL [EXTRA_CANDIDATES]]]]`: the kNN benchmark's workload (6 000 queries × 6 000 × 256-d
+//! N(0, 1), k = 25, index build included) in a loop, for `perf record`, block-size and
+//! kernel trials (`KERNEL` = `auto` | `portable`, or `ab` to alternate the two round by
+//! round); prints the wall and process CPU time (all threads, from
+//! `/proc/self/task/*/schedstat`, Linux only) of every round.
 
-use radarloc_retrieval::{DescriptorIndex, Descriptors, KnnConfig};
+use radarloc_retrieval::{DescriptorIndex, Descriptors, KnnConfig, KnnKernel};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -18,29 +20,57 @@ fn normal(n: usize, dim: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
+/// CPU seconds run so far by all threads of this process (NaN where unavailable).
+fn process_cpu_s() -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return f64::NAN;
+    };
+    let mut ns = 0u64;
+    for task in tasks.flatten() {
+        if let Ok(stat) = std::fs::read_to_string(task.path().join("schedstat")) {
+            ns += stat
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+                .unwrap_or(0);
+        }
+    }
+    ns as f64 * 1e-9
+}
+
 fn main() -> anyhow::Result<()> {
     let arg = |i: usize, default: usize| -> anyhow::Result<usize> {
         Ok(std::env::args().nth(i).map_or(Ok(default), |s| s.parse())?)
     };
     let rounds = arg(1, 5)?;
     let defaults = KnnConfig::default();
-    let config = KnnConfig {
-        query_block: arg(2, defaults.query_block)?,
-        map_block: arg(3, defaults.map_block)?,
-        ..defaults
+    let kernels: Vec<KnnKernel> = match std::env::args().nth(4).as_deref() {
+        None | Some("auto") => vec![KnnKernel::Auto],
+        Some("portable") => vec![KnnKernel::Portable],
+        Some("ab") => vec![KnnKernel::Portable, KnnKernel::Auto],
+        Some(other) => anyhow::bail!("unknown kernel {other:?} (auto | portable | ab)"),
     };
     let (n, dim, k) = (6000, 256, 25);
     let map = Descriptors::new("map", normal(n, dim, 0), dim)?;
     let queries = Descriptors::new("queries", normal(n, dim, 1), dim)?;
     for r in 0..rounds {
-        let t = std::time::Instant::now();
-        let index = DescriptorIndex::with_config(map.clone(), config.clone())?;
-        let nn = index.search(&queries, k)?;
-        println!(
-            "round {r}: {:.3} s (first neighbour of query 0: {})",
-            t.elapsed().as_secs_f64(),
-            nn.indices(0)[0]
-        );
+        for &kernel in &kernels {
+            let config = KnnConfig {
+                query_block: arg(2, defaults.query_block)?,
+                map_block: arg(3, defaults.map_block)?,
+                extra_candidates: arg(5, defaults.extra_candidates)?,
+                kernel,
+            };
+            let (t, cpu) = (std::time::Instant::now(), process_cpu_s());
+            let index = DescriptorIndex::with_config(map.clone(), config)?;
+            let nn = index.search(&queries, k)?;
+            println!(
+                "round {r} {kernel:?}: {:.3} s wall, {:.3} s cpu (first neighbour of query 0: {})",
+                t.elapsed().as_secs_f64(),
+                process_cpu_s() - cpu,
+                nn.indices(0)[0]
+            );
+        }
     }
     Ok(())
 }

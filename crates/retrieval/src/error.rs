@@ -145,6 +145,13 @@ pub enum RetrievalError {
         reason: String,
     },
 
+    /// A descriptor map too large for the index (its candidate lists store u32 row indices).
+    #[error("map descriptors: {rows} rows, the kNN index holds at most 2^32 - 1")]
+    MapTooLarge {
+        /// Rows of the map.
+        rows: usize,
+    },
+
     /// No query has a map reading within the filter radius, so no recall can be computed.
     #[error(
         "none of the {num_queries} queries has a map item within {radius_m} m: nothing to evaluate"

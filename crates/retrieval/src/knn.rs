@@ -1,19 +1,23 @@
 //! Exact k-nearest-neighbour search over f32 descriptors by Euclidean distance.
 //!
-//! [`DescriptorIndex::search`] computes approximate squared distances for a block of queries
-//! against a block of map rows as `‖q‖² + ‖m‖² − 2 q·m` with one GEMM (the `gemm` crate),
-//! keeps a few more than `k` candidates per query (a threshold buffer), then re-ranks the
-//! candidates by the exact squared distance `Σ (q_i − m_i)²` accumulated in f64 — the very
-//! function [`brute_force_knn`] uses. A rigorous bound on the f32 rounding error of the
-//! GEMM form decides whether the candidate list provably holds the true top `k`; when it
-//! might not (many near-ties), that one query falls back to an exact scan. The result is
+//! [`DescriptorIndex::search`] computes approximate squared distances of queries to map rows
+//! in the form `‖q‖² + ‖m‖² − 2 q·m` (f32), keeps a few more than `k` candidates per query
+//! (a threshold buffer), then re-ranks the candidates by the exact squared distance
+//! `Σ (q_i − m_i)²` accumulated in f64 — the very function [`brute_force_knn`] uses. Two
+//! candidate searches exist ([`KnnKernel`]): on CPUs with AVX-512F (detected at run time) a
+//! register-tiled micro-kernel fused with the threshold test, which never writes the
+//! distance matrix (`knn/fused.rs`); elsewhere, or when asked, the portable path, one GEMM
+//! per block (the `gemm` crate) into a distance block that is then scanned. A rigorous
+//! bound on the f32 rounding error of that form (valid for any summation order, so for
+//! both searches) decides whether the candidate list provably holds the true top `k`; when
+//! it might not (many near-ties), that one query falls back to an exact scan. The result is
 //! therefore *identical* to [`brute_force_knn`], indices and distances, not just close.
 //!
 //! **Ties:** neighbours are ordered by (exact f64 squared distance, map index): among map
 //! rows at exactly the same distance the lower index comes first, and the cut at `k` keeps
 //! the lower indices.
 //!
-//! Query blocks run in parallel on the rayon pool; each GEMM is single-threaded.
+//! Query blocks run in parallel on the rayon pool; each block's search is single-threaded.
 
 use std::cmp::Ordering;
 
@@ -21,6 +25,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, RetrievalError};
+
+#[cfg(target_arch = "x86_64")]
+mod fused;
 
 /// A validated, row-major set of finite f32 descriptors of one dimension.
 #[derive(Debug, Clone, PartialEq)]
@@ -120,16 +127,34 @@ impl Descriptors {
     }
 }
 
-/// Block sizes of the GEMM-based search. They change speed only, never results.
+/// Block sizes and kernel of the candidate search. They change speed only, never results.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct KnnConfig {
-    /// Queries per GEMM block (the unit of parallel work).
+    /// Queries per block, the unit of parallel work (the fused kernel rounds it up to a
+    /// multiple of its 14-query group).
     pub query_block: usize,
-    /// Map rows per GEMM block.
+    /// Map rows per block (one GEMM of the portable path; the rows the fused kernel keeps
+    /// in L2 while every query group of a block passes over them).
     pub map_block: usize,
     /// Extra candidates kept per query beyond `k` before the exact re-ranking.
     pub extra_candidates: usize,
+    /// Which candidate search runs.
+    pub kernel: KnnKernel,
+}
+
+/// The candidate search of [`DescriptorIndex`]. Both give the same results (the exact
+/// re-ranking decides); they differ in speed only.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KnnKernel {
+    /// The fused AVX-512 kernel when the CPU has AVX-512F (detected at run time), else the
+    /// portable path.
+    #[default]
+    Auto,
+    /// The portable path whatever the CPU: a `gemm`-crate GEMM per block into a distance
+    /// block, then a threshold scan of it.
+    Portable,
 }
 
 impl Default for KnnConfig {
@@ -138,6 +163,7 @@ impl Default for KnnConfig {
             query_block: 128,
             map_block: 2048,
             extra_candidates: 32,
+            kernel: KnnKernel::Auto,
         }
     }
 }
@@ -203,11 +229,20 @@ pub struct DescriptorIndex {
     /// ‖m‖² in f32, as the GEMM form uses them.
     squared_norms: Vec<f32>,
     max_norm: f64,
-    /// The map in blocks of `map_block` rows, each block stored transposed (`dim × rows`,
-    /// element (row j, dim kk) at `block_start + kk * rows + j`): the GEMM's left operand
-    /// in the column-major layout it packs fastest.
-    blocks_t: Vec<f32>,
+    layout: MapLayout,
     config: KnnConfig,
+}
+
+/// The map in the layout of the chosen candidate search.
+#[derive(Debug, Clone)]
+enum MapLayout {
+    /// Portable path: the map in blocks of `map_block` rows, each block stored transposed
+    /// (`dim × rows`, element (row j, dim kk) at `block_start + kk * rows + j`): the GEMM's
+    /// left operand in the column-major layout it packs fastest.
+    Transposed(Vec<f32>),
+    /// AVX-512 path: 32-row panels for the fused kernel of [`fused`].
+    #[cfg(target_arch = "x86_64")]
+    Packed(fused::PackedMap),
 }
 
 impl DescriptorIndex {
@@ -219,6 +254,9 @@ impl DescriptorIndex {
     /// Indexes `map` with explicit block sizes.
     pub fn with_config(map: Descriptors, config: KnnConfig) -> Result<Self> {
         config.validate()?;
+        if u32::try_from(map.len()).is_err() {
+            return Err(RetrievalError::MapTooLarge { rows: map.len() });
+        }
         let squared_norms: Vec<f32> = map
             .as_slice()
             .chunks_exact(map.dim())
@@ -235,6 +273,17 @@ impl DescriptorIndex {
             })
             .fold(0.0, f64::max);
         let dim = map.dim();
+        #[cfg(target_arch = "x86_64")]
+        if config.kernel == KnnKernel::Auto && std::arch::is_x86_feature_detected!("avx512f") {
+            let packed = fused::PackedMap::new(map.as_slice(), dim, &squared_norms);
+            return Ok(Self {
+                map,
+                squared_norms,
+                max_norm,
+                layout: MapLayout::Packed(packed),
+                config,
+            });
+        }
         let mut blocks_t = vec![0f32; map.as_slice().len()];
         for (src, dst) in map
             .as_slice()
@@ -252,7 +301,7 @@ impl DescriptorIndex {
             map,
             squared_norms,
             max_norm,
-            blocks_t,
+            layout: MapLayout::Transposed(blocks_t),
             config,
         })
     }
@@ -269,7 +318,12 @@ impl DescriptorIndex {
         let dim = check_dims(&self.map, queries, k)?;
         let k = k.min(self.map.len());
         let capacity = (k + self.config.extra_candidates).min(self.map.len());
-        let qb = self.config.query_block;
+        let qb = match self.layout {
+            MapLayout::Transposed(_) => self.config.query_block,
+            // Whole groups of the fused kernel.
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Packed(_) => self.config.query_block.next_multiple_of(fused::MR),
+        };
 
         let per_block: Vec<(Vec<usize>, Vec<f32>)> = queries
             .as_slice()
@@ -304,16 +358,29 @@ impl DescriptorIndex {
             .collect();
         let mut tops: Vec<TopCandidates> = (0..nq).map(|_| TopCandidates::new(capacity)).collect();
         let mb = self.config.map_block;
-        let mut dots = vec![0f32; nq * mb.min(self.map.len())];
-
-        for (block_index, map_block) in self.blocks_t.chunks(mb * dim).enumerate() {
-            let nm = map_block.len() / dim;
-            let first = block_index * mb;
-            let dots = &mut dots[..nq * nm];
-            neg2_dot_products(block, map_block, dim, nq, nm, dots);
-            let map_norms = &self.squared_norms[first..first + nm];
-            for (qi, top) in tops.iter_mut().enumerate() {
-                top.push_row(q_norms[qi], map_norms, &dots[qi * nm..(qi + 1) * nm], first);
+        match &self.layout {
+            MapLayout::Transposed(blocks_t) => {
+                let mut dots = vec![0f32; nq * mb.min(self.map.len())];
+                for (block_index, map_block) in blocks_t.chunks(mb * dim).enumerate() {
+                    let nm = map_block.len() / dim;
+                    let first = block_index * mb;
+                    let dots = &mut dots[..nq * nm];
+                    neg2_dot_products(block, map_block, dim, nq, nm, dots);
+                    let map_norms = &self.squared_norms[first..first + nm];
+                    for (qi, top) in tops.iter_mut().enumerate() {
+                        top.push_row(q_norms[qi], map_norms, &dots[qi * nm..(qi + 1) * nm], first);
+                    }
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Packed(packed) => {
+                let groups = fused::pack_queries(block, dim);
+                let panels = mb.div_ceil(fused::NR).min(packed.panels());
+                // SAFETY: the layout is only `Packed` when the CPU has AVX-512F (checked
+                // when the index was built).
+                // Its values leave out the per-query constant ‖q‖²: the test below uses
+                // only differences of values, and their error bound is no larger.
+                unsafe { fused::scan(&groups, packed, panels, &mut tops) };
             }
         }
 
@@ -326,9 +393,11 @@ impl DescriptorIndex {
         for (qi, top) in tops.into_iter().enumerate() {
             let query = &block[qi * dim..(qi + 1) * dim];
             let candidates = top.into_sorted(); // ascending approx
-                                                // Rounding-error bound of the GEMM form relative to the exact distance (dot
-                                                // products and norms: γ_d (‖q‖ + ‖m‖)², plus the three f32 adds), with a safety
-                                                // factor of 2 that also covers the f64 reference.
+                                                // Rounding-error bound of the f32 form relative to the exact distance (dot
+                                                // products and norms, in any summation order: γ_d (‖q‖ + ‖m‖)², plus the three
+                                                // f32 adds), with a safety factor of 2 that also covers the f64 reference. The
+                                                // fused kernel's values leave out ‖q‖² (a per-query constant, one add fewer):
+                                                // only differences of values are used below, so the same bound holds.
             let q_norm = f64::from(q_norms[qi]).sqrt();
             let unit = f64::from(f32::EPSILON) / 2.0;
             let bound = 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2);
@@ -352,7 +421,11 @@ impl DescriptorIndex {
             }
         }
         pairs.sort_unstable();
-        for (i, qi) in pairs {
+        for (n, &(i, qi)) in pairs.iter().enumerate() {
+            // The map rows are mostly not in cache: fetch the row two pairs ahead meanwhile.
+            if let Some(&(ahead, _)) = pairs.get(n + 2) {
+                prefetch_row(self.map.row(ahead));
+            }
             let query = &block[qi * dim..(qi + 1) * dim];
             ranked[qi].push((exact_squared_distance(query, self.map.row(i)), i));
         }
@@ -412,10 +485,14 @@ fn check_dims(map: &Descriptors, queries: &Descriptors, k: usize) -> Result<usiz
     Ok(map.dim())
 }
 
-/// Σ (a_i − b_i)² accumulated in f64 (8 interleaved partial sums, then a fixed-order
-/// reduction): the distance both searches rank by. The AVX-512 build of the same code
-/// (picked at run time) performs the same operations in the same order, so it returns the
-/// same bits as the portable one.
+/// Partial sums of [`exact_squared_distance`]: four 8-lane f64 vectors, so the additions
+/// of one call form four independent chains instead of one.
+const EXACT_LANES: usize = 32;
+
+/// Σ (a_i − b_i)² accumulated in f64 ([`EXACT_LANES`] interleaved partial sums, element i
+/// into sum i mod 32, then a fixed pairwise reduction): the distance both searches rank by.
+/// The AVX-512 build of the same code (picked at run time) performs the same operations in
+/// the same order, so it returns the same bits as the portable one.
 fn exact_squared_distance(a: &[f32], b: &[f32]) -> f64 {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
@@ -433,11 +510,11 @@ unsafe fn exact_squared_distance_avx512(a: &[f32], b: &[f32]) -> f64 {
 
 #[inline(always)]
 fn exact_squared_distance_lanes(a: &[f32], b: &[f32]) -> f64 {
-    let mut acc = [0f64; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let mut acc = [0f64; EXACT_LANES];
+    let (ca, cb) = (a.chunks_exact(EXACT_LANES), b.chunks_exact(EXACT_LANES));
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
-        for l in 0..8 {
+        for l in 0..EXACT_LANES {
             let d = f64::from(x[l]) - f64::from(y[l]);
             acc[l] += d * d;
         }
@@ -446,7 +523,30 @@ fn exact_squared_distance_lanes(a: &[f32], b: &[f32]) -> f64 {
         let d = f64::from(x) - f64::from(y);
         acc[l] += d * d;
     }
-    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+    let mut width = EXACT_LANES / 2;
+    while width > 0 {
+        for l in 0..width {
+            acc[l] += acc[l + width];
+        }
+        width /= 2;
+    }
+    acc[0]
+}
+
+/// Asks the CPU to bring `row` into cache (a hint: no effect on results; none off x86-64).
+#[inline]
+fn prefetch_row(row: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    for line in row.chunks(16) {
+        // SAFETY: prefetching is a hint that never faults; the pointer is in bounds anyway.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                line.as_ptr().cast(),
+            );
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = row;
 }
 
 fn exact_top_k(map: &Descriptors, query: &[f32], k: usize) -> Vec<(f64, usize)> {
@@ -520,7 +620,8 @@ const BUFFER_FACTOR: usize = 2;
 /// only the lanes below it are visited.
 #[derive(Debug)]
 struct TopCandidates {
-    buf: Vec<(f32, usize)>,
+    /// [`candidate_key`]s: sorting them sorts by (approximate value, index).
+    buf: Vec<u64>,
     threshold: f32,
     capacity: usize,
 }
@@ -591,7 +692,7 @@ impl TopCandidates {
     #[inline]
     fn offer(&mut self, approx: f32, index: usize) {
         if approx < self.threshold {
-            self.buf.push((approx, index));
+            self.buf.push(candidate_key(approx, index));
             if self.buf.len() >= BUFFER_FACTOR * self.capacity {
                 self.compact();
             }
@@ -600,22 +701,46 @@ impl TopCandidates {
 
     fn compact(&mut self) {
         if self.buf.len() > self.capacity {
-            self.buf
-                .select_nth_unstable_by(self.capacity - 1, cmp_candidate);
+            self.buf.select_nth_unstable(self.capacity - 1);
             self.buf.truncate(self.capacity);
-            self.threshold = self.buf[self.capacity - 1].0;
+            self.threshold = key_value(self.buf[self.capacity - 1]);
         }
     }
 
+    /// The kept candidates as (approximate value, map index), ascending.
     fn into_sorted(mut self) -> Vec<(f32, usize)> {
         self.compact();
-        self.buf.sort_unstable_by(cmp_candidate);
+        self.buf.sort_unstable();
         self.buf
+            .into_iter()
+            .map(|key| (key_value(key), (key & 0xffff_ffff) as usize))
+            .collect()
     }
 }
 
-fn cmp_candidate(a: &(f32, usize), b: &(f32, usize)) -> Ordering {
-    a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+/// Packs (approximate value, map index < 2³²) into one u64 whose integer order is the
+/// order of (`f32::total_cmp` of the value, index): the value's bits mapped to an unsigned
+/// key (sign bit flipped for positives, all bits for negatives) in the high half.
+#[inline]
+fn candidate_key(approx: f32, index: usize) -> u64 {
+    let bits = approx.to_bits();
+    let ordered = if bits >> 31 == 0 {
+        bits | 0x8000_0000
+    } else {
+        !bits
+    };
+    (u64::from(ordered) << 32) | index as u64
+}
+
+/// The value of a [`candidate_key`].
+#[inline]
+fn key_value(key: u64) -> f32 {
+    let ordered = (key >> 32) as u32;
+    f32::from_bits(if ordered >> 31 == 1 {
+        ordered & 0x7fff_ffff
+    } else {
+        !ordered
+    })
 }
 
 #[cfg(test)]
@@ -641,16 +766,18 @@ mod tests {
             query_block: 37,
             map_block: 256,
             extra_candidates: 8,
+            ..KnnConfig::default()
         };
-        let index = DescriptorIndex::with_config(map.clone(), config).unwrap();
-        let fast = index.search(&queries, 25).unwrap();
         let slow = brute_force_knn(&map, &queries, 25).unwrap();
-        assert_eq!(fast.k(), 25);
-        assert_eq!(fast.num_queries(), 300);
-        assert_eq!(fast, slow);
+        for index in both_kernels(&map, &config) {
+            let fast = index.search(&queries, 25).unwrap();
+            assert_eq!(fast.k(), 25);
+            assert_eq!(fast.num_queries(), 300);
+            assert_eq!(fast, slow);
+        }
         // Nearest first.
         for q in 0..300 {
-            assert!(fast.distances(q).windows(2).all(|w| w[0] <= w[1]));
+            assert!(slow.distances(q).windows(2).all(|w| w[0] <= w[1]));
         }
     }
 
@@ -682,15 +809,134 @@ mod tests {
             .collect();
         let map = Descriptors::from_rows("map", &rows).unwrap();
         let queries = Descriptors::from_rows("queries", &queries).unwrap();
-        let fast = DescriptorIndex::new(map.clone())
-            .unwrap()
-            .search(&queries, 25)
-            .unwrap();
         let slow = brute_force_knn(&map, &queries, 25).unwrap();
-        assert_eq!(fast, slow);
+        for index in both_kernels(&map, &KnnConfig::default()) {
+            assert_eq!(index.search(&queries, 25).unwrap(), slow);
+        }
         // An exact copy finds itself (or its lower-index twin) at distance 0.
-        assert_eq!(fast.distances(0)[0], 0.0);
-        assert_eq!(fast.indices(0)[0], 0);
+        assert_eq!(slow.distances(0)[0], 0.0);
+        assert_eq!(slow.indices(0)[0], 0);
+    }
+
+    /// Indexes `map` with `config` under both kernels; checks that `Auto` really runs the
+    /// fused kernel where the CPU has AVX-512F (so the two results are two code paths).
+    fn both_kernels(map: &Descriptors, config: &KnnConfig) -> [DescriptorIndex; 2] {
+        let auto = DescriptorIndex::with_config(map.clone(), config.clone()).unwrap();
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            assert!(matches!(auto.layout, MapLayout::Packed(_)));
+        }
+        let portable_config = KnnConfig {
+            kernel: KnnKernel::Portable,
+            ..config.clone()
+        };
+        let portable = DescriptorIndex::with_config(map.clone(), portable_config).unwrap();
+        assert!(matches!(portable.layout, MapLayout::Transposed(_)));
+        [auto, portable]
+    }
+
+    #[test]
+    fn both_kernels_match_brute_force_on_ragged_sizes() {
+        // Map sizes around the 32-row panel, dimensions that are not multiples of 16, query
+        // counts around the 14-query group (incl. a single query), k above the map size, and
+        // block sizes that do and do not divide them.
+        let cases = [
+            // (map rows, dim, queries, k, query_block, map_block)
+            (1, 1, 1, 1, 128, 2048),
+            (1, 3, 2, 25, 1, 1),
+            (31, 7, 1, 5, 128, 2048),
+            (32, 16, 14, 32, 14, 32),
+            (33, 17, 15, 40, 5, 40),
+            (95, 33, 29, 25, 13, 64),
+            (200, 5, 43, 25, 128, 33),
+            (650, 256, 30, 25, 16, 100),
+        ];
+        for (case, &(n, dim, nq, k, query_block, map_block)) in cases.iter().enumerate() {
+            let map = random("map", n, dim, 100 + case as u64);
+            let queries = random("queries", nq, dim, 200 + case as u64);
+            let config = KnnConfig {
+                query_block,
+                map_block,
+                extra_candidates: 4,
+                ..KnnConfig::default()
+            };
+            let slow = brute_force_knn(&map, &queries, k).unwrap();
+            assert_eq!(slow.k(), k.min(n));
+            for index in both_kernels(&map, &config) {
+                let fast = index.search(&queries, k).unwrap();
+                assert_eq!(fast, slow, "case {case}: {n} x {dim}, {nq} queries, k {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn both_kernels_match_brute_force_on_ties_negatives_and_a_query_in_the_map() {
+        // Integer-valued rows (many exact distance ties, negative coordinates) with
+        // duplicates, 70 rows (two full panels and a ragged one), queries that are map rows.
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let dim = 19;
+        let mut rows: Vec<Vec<f32>> = (0..60)
+            .map(|_| {
+                (0..dim)
+                    .map(|_| rng.random_range(-2i32..=2) as f32)
+                    .collect()
+            })
+            .collect();
+        for i in 0..10 {
+            let copy = rows[i * 5].clone();
+            rows.push(copy);
+        }
+        let queries: Vec<Vec<f32>> = (0..17).map(|i| rows[i * 4].clone()).collect();
+        let map = Descriptors::from_rows("map", &rows).unwrap();
+        let queries = Descriptors::from_rows("queries", &queries).unwrap();
+        let slow = brute_force_knn(&map, &queries, 12).unwrap();
+        for extra_candidates in [0, 3, 32] {
+            let config = KnnConfig {
+                extra_candidates,
+                ..KnnConfig::default()
+            };
+            for index in both_kernels(&map, &config) {
+                assert_eq!(index.search(&queries, 12).unwrap(), slow);
+            }
+        }
+        // Query 0 is map row 0 and finds itself first, at distance 0.
+        assert_eq!((slow.indices(0)[0], slow.distances(0)[0]), (0, 0.0));
+    }
+
+    #[test]
+    fn candidate_keys_sort_like_total_cmp_then_index() {
+        let values = [
+            f32::NEG_INFINITY,
+            -3.5e30,
+            -2.0,
+            -1e-40,
+            -0.0,
+            0.0,
+            1e-40,
+            1.0,
+            1.0 + f32::EPSILON,
+            7.25e20,
+            f32::MAX,
+            f32::INFINITY,
+        ];
+        let mut pairs: Vec<(f32, usize)> = Vec::new();
+        for (n, &v) in values.iter().enumerate() {
+            for index in [0, 1, 77, u32::MAX as usize - n] {
+                pairs.push((v, index));
+            }
+        }
+        for &(v, i) in &pairs {
+            let key = candidate_key(v, i);
+            assert_eq!(key_value(key).to_bits(), v.to_bits());
+            assert_eq!((key & 0xffff_ffff) as usize, i);
+        }
+        let mut by_key = pairs.clone();
+        by_key.sort_by_key(|&(v, i)| candidate_key(v, i));
+        let mut by_cmp = pairs;
+        by_cmp.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let bits =
+            |p: &[(f32, usize)]| p.iter().map(|&(v, i)| (v.to_bits(), i)).collect::<Vec<_>>();
+        assert_eq!(bits(&by_key), bits(&by_cmp));
     }
 
     #[test]
@@ -715,13 +961,15 @@ mod tests {
             query_block: 1,
             map_block: 64,
             extra_candidates: 2,
+            ..KnnConfig::default()
         };
-        let index = DescriptorIndex::with_config(map.clone(), config).unwrap();
-        let fast = index.search(&q, 5).unwrap();
-        assert_eq!(fast.indices(0), &[0, 1, 2, 3, 4]);
-        assert_eq!(fast.indices(1)[0], 200);
-        assert_eq!(&fast.indices(1)[1..], &[0, 1, 2, 3]);
-        assert_eq!(fast, brute_force_knn(&map, &q, 5).unwrap());
+        for index in both_kernels(&map, &config) {
+            let fast = index.search(&q, 5).unwrap();
+            assert_eq!(fast.indices(0), &[0, 1, 2, 3, 4]);
+            assert_eq!(fast.indices(1)[0], 200);
+            assert_eq!(&fast.indices(1)[1..], &[0, 1, 2, 3]);
+            assert_eq!(fast, brute_force_knn(&map, &q, 5).unwrap());
+        }
     }
 
     #[test]

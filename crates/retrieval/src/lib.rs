@@ -5,8 +5,9 @@
 //! No candle and no paths here (see ARCHITECTURE.md): inputs are plain slices and small
 //! validated types, outputs are values, strings and PNG bytes the caller writes.
 //!
-//! - [`knn`]: [`DescriptorIndex`] — exact Euclidean kNN, GEMM + partial sort, identical to
-//!   [`brute_force_knn`] (ties: lower map index first).
+//! - [`knn`]: [`DescriptorIndex`] — exact Euclidean kNN (fused AVX-512 dot-product +
+//!   threshold kernel, or GEMM + threshold scan where AVX-512 is missing, then an exact
+//!   re-ranking), identical to [`brute_force_knn`] (ties: lower map index first).
 //! - [`geo`]: [`PositionIndex`] — map positions in a kiddo k-d tree.
 //! - [`recall`]: [`RecallEvaluator`] — the 20 m query filter and Recall@1..25 at 5 / 10 m.
 //! - [`rotation`]: seeded random query rotations for the rotation-invariance variant.
@@ -39,7 +40,7 @@ pub mod scancontext;
 pub use error::{Result, RetrievalError};
 pub use geo::{Position, PositionIndex};
 pub use grid::{PolarGrid, RINGS, SECTORS};
-pub use knn::{brute_force_knn, DescriptorIndex, Descriptors, KnnConfig, Neighbours};
+pub use knn::{brute_force_knn, DescriptorIndex, Descriptors, KnnConfig, KnnKernel, Neighbours};
 pub use plot::{recall_plot_png, PlotConfig};
 pub use recall::{RecallConfig, RecallCurve, RecallEvaluator, RecallResult};
 pub use report::{table2_markdown, EvaluationReport, MethodEvaluation};
