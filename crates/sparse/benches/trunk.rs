@@ -174,16 +174,12 @@ impl Trunk {
         let st = &mut stats;
         let mut x = self
             .bn0
-            .forward_t(&self.conv0.forward(x, st)?, train)?
-            .relu()?;
+            .forward_relu_t(&self.conv0.forward(x, st)?, train)?;
         let l = PLANES.len();
         let mut fmaps = Vec::new();
         for (ndx, (conv, bn, blk)) in self.convs.iter().enumerate() {
             x = bn.forward_relu_t(&conv.forward(&x, st)?, train)?;
-            let out = blk
-                .bn1
-                .forward_t(&blk.conv1.forward(&x, st)?, train)?
-                .relu()?;
+            let out = blk.bn1.forward_relu_t(&blk.conv1.forward(&x, st)?, train)?;
             let out = blk.bn2.forward_t(&blk.conv2.forward(&out, st)?, train)?;
             let idt = match &blk.down {
                 Some((c, b)) => b.forward_t(&c.forward(&x, st)?, train)?,

@@ -55,7 +55,7 @@ fn main() -> Result<()> {
     let t = Instant::now();
     map.backward_rules();
     let t_tr = t.elapsed().as_secs_f64() * 1e3;
-    // PROFILE_GRAD=x|w restricts the backward to one gradient
+    // PROFILE_GRAD=x|w restricts the backward to one gradient, PROFILE_GRAD=none skips it
     let only = std::env::var("PROFILE_GRAD").unwrap_or_default();
     let xt = Tensor::randn(0f32, 1.0, (n, cin), &dev)?;
     let wt = Tensor::randn(0f32, 0.1, (k * k * k, cin, cout), &dev)?;
@@ -76,10 +76,16 @@ fn main() -> Result<()> {
         let (t, c) = (Instant::now(), cpu_ns());
         let y = sparse_conv(&x, &w, &map)?;
         tf.push((t.elapsed().as_secs_f64() * 1e3, (cpu_ns() - c) as f64 / 1e6));
+        if only == "none" {
+            continue;
+        }
         let loss = (y * &g)?.sum_all()?;
         let (t, c) = (Instant::now(), cpu_ns());
         let _gr = loss.backward()?;
         tb.push((t.elapsed().as_secs_f64() * 1e3, (cpu_ns() - c) as f64 / 1e6));
+    }
+    if tb.is_empty() {
+        tb.push((0.0, 0.0));
     }
     let med = |v: &[(f64, f64)], cpu: bool| {
         let mut v: Vec<f64> = v.iter().map(|p| if cpu { p.1 } else { p.0 }).collect();

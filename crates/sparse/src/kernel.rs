@@ -7,7 +7,7 @@
 //! splits every offset's pairs into chunks, computes a partial `Xᵀ · dY` per chunk and sums
 //! the partials per offset (again without shared writes).
 
-use crate::kmap::RuleBook;
+use crate::kmap::{RuleBook, BUCKET_ROWS};
 use gemm::Parallelism;
 use rayon::prelude::*;
 
@@ -100,12 +100,15 @@ fn gather(dst: &mut Vec<f32>, src: &[f32], c: usize, idx: &[u32]) {
     }
 }
 
-/// Output rows per task: enough tasks for load balance, blocks small enough to stay in cache.
+/// Output rows per task: enough tasks for load balance, blocks small enough to stay in cache;
+/// a multiple of [`BUCKET_ROWS`] (the granularity of the rule book's row index).
 fn block_rows(n_out: usize, cout: usize) -> usize {
     let threads = rayon::current_num_threads().max(1);
     let by_balance = n_out.div_ceil(4 * threads);
-    let by_cache = (64 * 1024 / (4 * cout.max(1))).max(32);
-    by_balance.clamp(16, by_cache.max(16))
+    let by_cache = (64 * 1024 / (4 * cout.max(1))).max(BUCKET_ROWS);
+    by_balance
+        .clamp(BUCKET_ROWS, by_cache)
+        .next_multiple_of(BUCKET_ROWS)
 }
 
 #[inline(always)]
@@ -122,15 +125,13 @@ fn fma(a: f32, b: f32, c: f32) -> f32 {
     }
 }
 
-/// Pairs processed together (rows of the register tile).
-const TILE_ROWS: usize = 4;
-
 /// Fused gather → multiply → scatter-add for one offset and `NT · 16` output columns starting
 /// at `col0`: `y[o − lo] += x[i] · W` for every pair `(i, o)`, with a register tile of
-/// `TILE_ROWS` pairs × `NT` 16-lane vectors; `W (cin × cout)` row-major.
+/// `R` pairs × `NT` 16-lane vectors (`R · NT = 16` accumulators: enough independent FMA chains
+/// for two FMA ports, and fewer loads per FMA than a smaller tile); `W (cin × cout)` row-major.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn pairs_tile<const NT: usize>(
+fn pairs_tile<const R: usize, const NT: usize>(
     yb: &mut [f32],
     lo: usize,
     x: &[f32],
@@ -143,15 +144,15 @@ fn pairs_tile<const NT: usize>(
 ) {
     let width = NT * 16;
     let mut p = 0;
-    while p + TILE_ROWS <= ins.len() {
-        let xr: [&[f32]; TILE_ROWS] = std::array::from_fn(|r| {
+    while p + R <= ins.len() {
+        let xr: [&[f32]; R] = std::array::from_fn(|r| {
             let i = ins[p + r] as usize;
             &x[i * cin..(i + 1) * cin]
         });
-        let mut acc = [[[0f32; 16]; NT]; TILE_ROWS];
+        let mut acc = [[[0f32; 16]; NT]; R];
         for ci in 0..cin {
             let wr = &w[ci * cout + col0..ci * cout + col0 + width];
-            for r in 0..TILE_ROWS {
+            for r in 0..R {
                 let xv = xr[r][ci];
                 for t in 0..NT {
                     for l in 0..16 {
@@ -169,7 +170,7 @@ fn pairs_tile<const NT: usize>(
                 }
             }
         }
-        p += TILE_ROWS;
+        p += R;
     }
     for (&i, &o) in ins[p..].iter().zip(&outs[p..]) {
         let xr = &x[i as usize * cin..(i as usize + 1) * cin];
@@ -204,15 +205,48 @@ fn pairs_direct(
     ins: &[u32],
     outs: &[u32],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if avx512::available() {
+        let mut col0 = 0;
+        while col0 < cout {
+            // SAFETY: AVX-512F is available (checked above); the rest is checked inside.
+            unsafe {
+                match (cout - col0) / 16 {
+                    1 => avx512::pairs_tile::<8, 1>(yb, lo, x, cin, w, cout, col0, ins, outs),
+                    2 => avx512::pairs_tile::<8, 2>(yb, lo, x, cin, w, cout, col0, ins, outs),
+                    3 => avx512::pairs_tile::<4, 3>(yb, lo, x, cin, w, cout, col0, ins, outs),
+                    _ => avx512::pairs_tile::<4, 4>(yb, lo, x, cin, w, cout, col0, ins, outs),
+                }
+            }
+            col0 += 64.min(cout - col0);
+        }
+        return;
+    }
     let mut col0 = 0;
     while col0 < cout {
         match (cout - col0) / 16 {
-            1 => pairs_tile::<1>(yb, lo, x, cin, w, cout, col0, ins, outs),
-            2 => pairs_tile::<2>(yb, lo, x, cin, w, cout, col0, ins, outs),
-            3 => pairs_tile::<3>(yb, lo, x, cin, w, cout, col0, ins, outs),
-            _ => pairs_tile::<4>(yb, lo, x, cin, w, cout, col0, ins, outs),
+            1 => pairs_tile::<8, 1>(yb, lo, x, cin, w, cout, col0, ins, outs),
+            2 => pairs_tile::<8, 2>(yb, lo, x, cin, w, cout, col0, ins, outs),
+            3 => pairs_tile::<4, 3>(yb, lo, x, cin, w, cout, col0, ins, outs),
+            _ => pairs_tile::<4, 4>(yb, lo, x, cin, w, cout, col0, ins, outs),
         }
         col0 += 64.min(cout - col0);
+    }
+}
+
+/// `dst (c × r) = srcᵀ` for a row-major `src (r × c)`, in 16 × 16 tiles (a plain loop's
+/// strided writes made this a millisecond per 128 × 128 × 27 weight).
+fn transpose(src: &[f32], r: usize, c: usize, dst: &mut [f32]) {
+    const T: usize = 16;
+    for r0 in (0..r).step_by(T) {
+        for c0 in (0..c).step_by(T) {
+            for i in r0..(r0 + T).min(r) {
+                let row = &src[i * c..(i + 1) * c];
+                for j in c0..(c0 + T).min(c) {
+                    dst[j * r + i] = row[j];
+                }
+            }
+        }
     }
 }
 
@@ -241,12 +275,7 @@ pub(crate) fn conv_rules(
     let (w, w_rs, w_cs) = if transpose_w && direct && wk > 0 {
         let mut t = vec![0f32; rb.kvol * wk];
         for (dst, src) in t.chunks_exact_mut(wk).zip(w.chunks_exact(wk)) {
-            // src is (cout × cin) row-major, dst its transpose (cin × cout)
-            for (co, srow) in src.chunks_exact(cin).enumerate() {
-                for (ci, &v) in srow.iter().enumerate() {
-                    dst[ci * cout + co] = v;
-                }
-            }
+            transpose(src, cout, cin, dst);
         }
         wt_buf = t;
         (wt_buf.as_slice(), cout, 1)
@@ -279,7 +308,7 @@ pub(crate) fn conv_rules(
                 );
             }
             for k in 0..rb.kvol {
-                let r = rb.range_for(k, lo as u32, hi as u32);
+                let r = rb.range_for(k, lo, hi);
                 let n = r.len();
                 if n == 0 {
                     continue;
@@ -318,11 +347,8 @@ pub(crate) fn conv_rules(
     y
 }
 
-/// Input channels per weight-gradient register tile.
-const WG_ROWS: usize = 4;
-
 /// Weight-gradient register tile: `part[ci0 + r, col0 ..] += Σ_pairs x[i, ci0 + r] · dy[o, col0 ..]`
-/// for `WG_ROWS` input channels × `NT` 16-lane vectors, reading rows straight from `x` / `dy`.
+/// for `R` input channels × `NT` 16-lane vectors, reading rows straight from `x` / `dy`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn wgrad_tile<const R: usize, const NT: usize>(
@@ -364,8 +390,8 @@ fn wgrad_tile<const R: usize, const NT: usize>(
     }
 }
 
-/// [`wgrad_tile`] over the whole `cin × cout` block (`cout % 16 == 0`): groups of
-/// `WG_ROWS` input channels, single channels for the rest (e.g. `cin = 1` of a first conv).
+/// [`wgrad_tile`] over the whole `cin × cout` block (`cout % 16 == 0`): groups of 8 or 4
+/// input channels, single channels for the rest (e.g. `cin = 1` of a first conv).
 fn wgrad_direct(
     part: &mut [f32],
     x: &[f32],
@@ -375,26 +401,80 @@ fn wgrad_direct(
     ins: &[u32],
     outs: &[u32],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    let fast = avx512::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    let fast = false;
     let mut ci0 = 0;
     while ci0 < cin {
-        let four = cin - ci0 >= WG_ROWS;
+        let left = cin - ci0;
+        // 16 accumulators where the block allows: 8 channels × 32 columns (cout = 32) or
+        // 4 channels × 64 columns; smaller tiles at the edges
+        let rows = if left >= 8 && cout == 32 {
+            8
+        } else if left >= 4 {
+            4
+        } else {
+            1
+        };
         let mut col0 = 0;
         while col0 < cout {
-            let two = cout - col0 >= 32;
-            match (four, two) {
-                (true, true) => {
-                    wgrad_tile::<WG_ROWS, 2>(part, x, cin, dy, cout, ci0, col0, ins, outs)
+            let cols = cout - col0;
+            let width = match rows {
+                8 => {
+                    wgrad_tile_any::<8, 2>(fast, part, x, cin, dy, cout, ci0, col0, ins, outs);
+                    32
                 }
-                (true, false) => {
-                    wgrad_tile::<WG_ROWS, 1>(part, x, cin, dy, cout, ci0, col0, ins, outs)
+                4 if cols >= 64 => {
+                    wgrad_tile_any::<4, 4>(fast, part, x, cin, dy, cout, ci0, col0, ins, outs);
+                    64
                 }
-                (false, true) => wgrad_tile::<1, 2>(part, x, cin, dy, cout, ci0, col0, ins, outs),
-                (false, false) => wgrad_tile::<1, 1>(part, x, cin, dy, cout, ci0, col0, ins, outs),
-            }
-            col0 += if two { 32 } else { 16 };
+                4 if cols >= 32 => {
+                    wgrad_tile_any::<4, 2>(fast, part, x, cin, dy, cout, ci0, col0, ins, outs);
+                    32
+                }
+                4 => {
+                    wgrad_tile_any::<4, 1>(fast, part, x, cin, dy, cout, ci0, col0, ins, outs);
+                    16
+                }
+                _ if cols >= 32 => {
+                    wgrad_tile_any::<1, 2>(fast, part, x, cin, dy, cout, ci0, col0, ins, outs);
+                    32
+                }
+                _ => {
+                    wgrad_tile_any::<1, 1>(fast, part, x, cin, dy, cout, ci0, col0, ins, outs);
+                    16
+                }
+            };
+            col0 += width;
         }
-        ci0 += if four { WG_ROWS } else { 1 };
+        ci0 += rows;
     }
+}
+
+/// [`wgrad_tile`], or its AVX-512 version when `fast` (AVX-512F detected).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn wgrad_tile_any<const R: usize, const NT: usize>(
+    fast: bool,
+    part: &mut [f32],
+    x: &[f32],
+    cin: usize,
+    dy: &[f32],
+    cout: usize,
+    ci0: usize,
+    col0: usize,
+    ins: &[u32],
+    outs: &[u32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if fast {
+        // SAFETY: AVX-512F was detected by the caller; the rest is checked inside.
+        unsafe { avx512::wgrad_tile::<R, NT>(part, x, cin, dy, cout, ci0, col0, ins, outs) };
+        return;
+    }
+    let _ = fast;
+    wgrad_tile::<R, NT>(part, x, cin, dy, cout, ci0, col0, ins, outs);
 }
 
 /// Weight gradient: `dW_k (cin × cout) = gather_k(x)ᵀ · gather_k(dy)` over the pairs of `rb`
@@ -453,10 +533,11 @@ pub(crate) fn conv_weight_grad(
                 } else {
                     let s = rb.starts[k];
                     if cout.is_multiple_of(16) {
-                        // sub-chunks keep the rows re-read per channel group in cache
+                        // sub-chunks keep the rows re-read per channel group in L1
+                        let sub = (24 * 1024 / (4 * (cin + cout))).clamp(32, 512);
                         let mut lo = a;
                         while lo < b {
-                            let hi = (lo + 512).min(b);
+                            let hi = (lo + sub).min(b);
                             let (ins, outs) = (&rb.inp[s + lo..s + hi], &rb.out[s + lo..s + hi]);
                             wgrad_direct(&mut part, x, cin, dy, cout, ins, outs);
                             lo = hi;
@@ -496,4 +577,148 @@ pub(crate) fn conv_weight_grad(
         }
     }
     dw
+}
+
+/// AVX-512 versions of the two register-tiled kernels. The portable ones above compile to
+/// 256-bit vectors under `target-cpu=native` on the Xeons this runs on (LLVM prefers 256-bit
+/// vectors there), which halves the FMA width and spills a 16-accumulator tile to the stack.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// Whether the CPU has AVX-512F (cached by the standard library).
+    #[inline]
+    pub(super) fn available() -> bool {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+
+    /// [`super::pairs_tile`] with `R × NT` zmm accumulators.
+    ///
+    /// # Safety
+    /// AVX-512F must be available. Every other access is bounds-checked per row: each pair's
+    /// input row `x[i·cin ..][..cin]` and output row `yb[(o − lo)·cout + col0 ..][..NT·16]`
+    /// are taken as checked slices, `w` is checked to hold `cin · cout` values and
+    /// `col0 + NT·16 ≤ cout`; the raw loads stay inside those slices.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn pairs_tile<const R: usize, const NT: usize>(
+        yb: &mut [f32],
+        lo: usize,
+        x: &[f32],
+        cin: usize,
+        w: &[f32],
+        cout: usize,
+        col0: usize,
+        ins: &[u32],
+        outs: &[u32],
+    ) {
+        let width = NT * 16;
+        assert!(
+            col0 + width <= cout && w.len() >= cin * cout,
+            "pairs_tile: bad block"
+        );
+        let wp = w.as_ptr();
+        let mut p = 0;
+        // SAFETY: see the function's contract; `ci < cin` keeps `xr[r] + ci` inside its row
+        // and `ci · cout + col0 + 16 t + 15 < cin · cout` keeps the weight loads inside `w`.
+        unsafe {
+            while p + R <= ins.len() {
+                let mut xr = [std::ptr::null::<f32>(); R];
+                for (r, xp) in xr.iter_mut().enumerate() {
+                    let i = ins[p + r] as usize;
+                    *xp = x[i * cin..(i + 1) * cin].as_ptr();
+                }
+                let mut acc = [[_mm512_setzero_ps(); NT]; R];
+                for ci in 0..cin {
+                    let wr = wp.add(ci * cout + col0);
+                    let mut wv = [_mm512_setzero_ps(); NT];
+                    for (t, v) in wv.iter_mut().enumerate() {
+                        *v = _mm512_loadu_ps(wr.add(16 * t));
+                    }
+                    for (a, xp) in acc.iter_mut().zip(&xr) {
+                        let xv = _mm512_set1_ps(*xp.add(ci));
+                        for (v, wt) in a.iter_mut().zip(&wv) {
+                            *v = _mm512_fmadd_ps(xv, *wt, *v);
+                        }
+                    }
+                }
+                for (r, a) in acc.iter().enumerate() {
+                    let o = (outs[p + r] as usize - lo) * cout + col0;
+                    let yr = yb[o..o + width].as_mut_ptr();
+                    for (t, v) in a.iter().enumerate() {
+                        let d = yr.add(16 * t);
+                        _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), *v));
+                    }
+                }
+                p += R;
+            }
+            for (&i, &o) in ins[p..].iter().zip(&outs[p..]) {
+                let i = i as usize;
+                let xp = x[i * cin..(i + 1) * cin].as_ptr();
+                let mut acc = [_mm512_setzero_ps(); NT];
+                for ci in 0..cin {
+                    let wr = wp.add(ci * cout + col0);
+                    let xv = _mm512_set1_ps(*xp.add(ci));
+                    for (t, v) in acc.iter_mut().enumerate() {
+                        *v = _mm512_fmadd_ps(xv, _mm512_loadu_ps(wr.add(16 * t)), *v);
+                    }
+                }
+                let o = (o as usize - lo) * cout + col0;
+                let yr = yb[o..o + width].as_mut_ptr();
+                for (t, v) in acc.iter().enumerate() {
+                    let d = yr.add(16 * t);
+                    _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), *v));
+                }
+            }
+        }
+    }
+
+    /// [`super::wgrad_tile`] with `R × NT` zmm accumulators.
+    ///
+    /// # Safety
+    /// AVX-512F must be available. Each pair's `x[i·cin + ci0 ..][..R]` and
+    /// `dy[o·cout + col0 ..][..NT·16]` are taken as checked slices, and the output rows
+    /// `part[(ci0 + r)·cout + col0 ..][..NT·16]` likewise; the raw accesses stay inside them.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn wgrad_tile<const R: usize, const NT: usize>(
+        part: &mut [f32],
+        x: &[f32],
+        cin: usize,
+        dy: &[f32],
+        cout: usize,
+        ci0: usize,
+        col0: usize,
+        ins: &[u32],
+        outs: &[u32],
+    ) {
+        let width = NT * 16;
+        let mut acc = [[_mm512_setzero_ps(); NT]; R];
+        // SAFETY: see the function's contract.
+        unsafe {
+            for (&i, &o) in ins.iter().zip(outs) {
+                let (i, o) = (i as usize, o as usize);
+                let xp = x[i * cin + ci0..i * cin + ci0 + R].as_ptr();
+                let dp = dy[o * cout + col0..o * cout + col0 + width].as_ptr();
+                let mut dv = [_mm512_setzero_ps(); NT];
+                for (t, v) in dv.iter_mut().enumerate() {
+                    *v = _mm512_loadu_ps(dp.add(16 * t));
+                }
+                for (r, a) in acc.iter_mut().enumerate() {
+                    let xv = _mm512_set1_ps(*xp.add(r));
+                    for (v, d) in a.iter_mut().zip(&dv) {
+                        *v = _mm512_fmadd_ps(xv, *d, *v);
+                    }
+                }
+            }
+            for (r, a) in acc.iter().enumerate() {
+                let row = (ci0 + r) * cout + col0;
+                let pp = part[row..row + width].as_mut_ptr();
+                for (t, v) in a.iter().enumerate() {
+                    let d = pp.add(16 * t);
+                    _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), *v));
+                }
+            }
+        }
+    }
 }

@@ -5,6 +5,10 @@ use crate::coords::{column_of, column_xy, pack_column, z_of, CoordinateSet};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
+/// Output rows per bucket of [`RuleBook`]'s row index: kernels partition the output rows into
+/// blocks of a multiple of this many rows.
+pub(crate) const BUCKET_ROWS: usize = 32;
+
 /// Pairs of one direction of a kernel map: for offset `k`,
 /// `inp[starts[k]..starts[k + 1]]` / `out[..]` are the pairs, sorted by output row (each
 /// output row appears at most once per offset). `identity` marks an offset whose pairs are
@@ -18,6 +22,11 @@ pub struct RuleBook {
     pub(crate) inp: Vec<u32>,
     pub(crate) out: Vec<u32>,
     pub(crate) identity: Option<usize>,
+    /// Per offset `k`, the first pair (absolute index) whose output row is
+    /// `≥ b · BUCKET_ROWS`, for `b = 0..=n_buckets`: `(n_buckets + 1)` entries per offset.
+    /// Built on first use, so a block's pair range is two look-ups instead of two binary
+    /// searches over a large `out` array (cache misses that dominated small-channel convs).
+    pub(crate) buckets: OnceLock<Vec<u32>>,
 }
 
 impl RuleBook {
@@ -52,14 +61,41 @@ impl RuleBook {
         self.identity
     }
 
-    /// Pair range of offset `k` whose output rows are in `lo..hi`.
+    /// Pair range of offset `k` whose output rows are in `lo..hi`; `lo` and `hi` must be
+    /// multiples of [`BUCKET_ROWS`] or `hi == n_out`.
     #[inline]
-    pub(crate) fn range_for(&self, k: usize, lo: u32, hi: u32) -> std::ops::Range<usize> {
-        let (s, e) = (self.starts[k], self.starts[k + 1]);
-        let o = &self.out[s..e];
-        let a = o.partition_point(|&r| r < lo);
-        let b = a + o[a..].partition_point(|&r| r < hi);
-        s + a..s + b
+    pub(crate) fn range_for(&self, k: usize, lo: usize, hi: usize) -> std::ops::Range<usize> {
+        debug_assert!(lo.is_multiple_of(BUCKET_ROWS));
+        debug_assert!(hi.is_multiple_of(BUCKET_ROWS) || hi == self.n_out);
+        let nb = self.n_out.div_ceil(BUCKET_ROWS);
+        let t = self.bucket_index();
+        let row = &t[k * (nb + 1)..(k + 1) * (nb + 1)];
+        row[lo / BUCKET_ROWS] as usize..row[hi.div_ceil(BUCKET_ROWS)] as usize
+    }
+
+    /// The bucket index (see `buckets`), built on first use.
+    fn bucket_index(&self) -> &[u32] {
+        self.buckets.get_or_init(|| {
+            let nb = self.n_out.div_ceil(BUCKET_ROWS);
+            let per: Vec<Vec<u32>> = (0..self.kvol)
+                .into_par_iter()
+                .map(|k| {
+                    let (s, e) = (self.starts[k], self.starts[k + 1]);
+                    let mut row = Vec::with_capacity(nb + 1);
+                    let mut p = s;
+                    for b in 0..nb {
+                        let lo = (b * BUCKET_ROWS) as u32;
+                        while p < e && self.out[p] < lo {
+                            p += 1;
+                        }
+                        row.push(p as u32);
+                    }
+                    row.push(e as u32);
+                    row
+                })
+                .collect();
+            per.concat()
+        })
     }
 
     /// The reverse direction: the same pairs grouped by (and sorted by) input row.
@@ -84,6 +120,7 @@ impl RuleBook {
                 inp,
                 out,
                 identity: self.identity.map(|c| self.kvol - 1 - c),
+                buckets: OnceLock::new(),
             };
         }
         let per: Vec<(Vec<u32>, Vec<u32>)> = (0..self.kvol)
@@ -105,6 +142,7 @@ impl RuleBook {
             inp,
             out,
             identity: self.identity,
+            buckets: OnceLock::new(),
         }
     }
 }
@@ -277,6 +315,7 @@ pub(crate) fn build_kernel_map(
             inp,
             out,
             identity,
+            buckets: OnceLock::new(),
         },
         bwd: OnceLock::new(),
     }

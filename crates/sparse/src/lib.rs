@@ -60,6 +60,10 @@
 //! tile added into the output rows), otherwise as an explicit gather, a `gemm` call and a
 //! scatter. The *output rows are partitioned into blocks*, one rayon task per block running all
 //! offsets: the scatter never races (spconv's CPU scatter does), and the block stays in cache.
+//! A block's pair range per offset comes from a per-rule-book index of 32-row buckets (built
+//! once, shared by every conv on the map), not from binary searches. On x86-64 CPUs with
+//! AVX-512F (detected at run time) the register tiles are explicit 512-bit intrinsics with 16
+//! accumulators; elsewhere a portable version of the same loops.
 //! The input gradient is the same kernel over the map grouped by input row (built once on
 //! first use and cached in the map; for odd submanifold kernels it is the mirrored map) with
 //! transposed weights; the weight gradient accumulates `x[i]ᵀ · dy[o]` per offset in register

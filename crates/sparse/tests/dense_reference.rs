@@ -410,6 +410,9 @@ fn vectorised_paths_match_dense() -> Result<()> {
         (1, 1, 16, 16),
         (5, 1, 1, 32),
         (3, 1, 6, 16),
+        // 8-channel weight-gradient tiles with a 4-channel tail; 64 + 32 output columns
+        (3, 1, 12, 32),
+        (2, 2, 32, 96),
     ] {
         check_conv(
             coords.clone(),
