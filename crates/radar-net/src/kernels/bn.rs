@@ -28,6 +28,10 @@ fn lanes3<T: WithDType>(x: &[T], y: &[T], z: &[T], f: impl Fn(T, T, T) -> (T, T)
     let (xc, yc, zc) = (x.chunks_exact(L), y.chunks_exact(L), z.chunks_exact(L));
     let (xr, yr, zr) = (xc.remainder(), yc.remainder(), zc.remainder());
     for ((a, b), c) in xc.zip(yc).zip(zc) {
+        // whole 16-lane loads first: with the slices indexed inside the loop, a select in
+        // `f` (the ReLU mask) compiles to masked scalar loads
+        let load = |v: &[T]| -> [T; L] { std::array::from_fn(|j| v[j]) };
+        let (a, b, c) = (load(a), load(b), load(c));
         for j in 0..L {
             let (u, v) = f(a[j], b[j], c[j]);
             s[j] += u;
@@ -281,10 +285,13 @@ pub(crate) fn bwd_sums<T: WithDType>(
         let (m, is) = (mean[i % c], invstd[i % c]);
         let mt = T::from_f64(m);
         let (s0, s1) = if relu {
-            lanes3(xp, yp, gp, |xv, yv, g| {
-                let d = if yv > zero { g } else { zero };
-                (d, d * (xv - mt))
-            })
+            match masked_sums_f32(xp, yp, gp, m) {
+                Some(v) => v,
+                None => lanes3(xp, yp, gp, |xv, yv, g| {
+                    let d = if yv > zero { g } else { zero };
+                    (d, d * (xv - mt))
+                }),
+            }
         } else {
             lanes3(xp, yp, gp, |xv, _, g| (g, g * (xv - mt)))
         };
@@ -296,6 +303,76 @@ pub(crate) fn bwd_sums<T: WithDType>(
         s1[i % c] += b;
     }
     (s0, s1)
+}
+
+/// `(Σ d, Σ d · (x − m))` with `d = dy · [y > 0]` over one plane, with AVX-512 for f32
+/// (`None` for other types or CPUs: the portable loop's select compiles to scalar
+/// masked loads).
+fn masked_sums_f32<T: WithDType>(x: &[T], y: &[T], dy: &[T], m: f64) -> Option<(f64, f64)> {
+    if T::DTYPE != DType::F32 || !super::direct::available() {
+        return None;
+    }
+    let n = x.len();
+    if y.len() != n || dy.len() != n {
+        return None;
+    }
+    // SAFETY: T is f32 (checked above), so the slices are f32 slices of length n.
+    let cast = |v: &[T]| unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<f32>(), n) };
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: AVX-512F availability was checked above.
+        Some(unsafe { avx512_masked_sums(cast(x), cast(y), cast(dy), m as f32) })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (cast, m);
+        None
+    }
+}
+
+/// # Safety
+/// AVX-512F must be available; the three slices must have one length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn avx512_masked_sums(x: &[f32], y: &[f32], g: &[f32], m: f32) -> (f64, f64) {
+    use std::arch::x86_64::*;
+    let n = x.len().min(y.len()).min(g.len());
+    let full = n / 16 * 16;
+    let zero = _mm512_setzero_ps();
+    let mv = _mm512_set1_ps(m);
+    let (mut s, mut t) = (zero, zero);
+    let mut i = 0;
+    while i < full {
+        // SAFETY: i + 16 <= n for all three slices.
+        let (xv, yv, gv) = unsafe {
+            (
+                _mm512_loadu_ps(x.as_ptr().add(i)),
+                _mm512_loadu_ps(y.as_ptr().add(i)),
+                _mm512_loadu_ps(g.as_ptr().add(i)),
+            )
+        };
+        let k = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(yv, zero);
+        let d = _mm512_maskz_mov_ps(k, gv);
+        s = _mm512_add_ps(s, d);
+        t = _mm512_fmadd_ps(d, _mm512_sub_ps(xv, mv), t);
+        i += 16;
+    }
+    let mut lanes = [0f32; 16];
+    let mut tl = [0f32; 16];
+    // SAFETY: both arrays hold 16 f32.
+    unsafe {
+        _mm512_storeu_ps(lanes.as_mut_ptr(), s);
+        _mm512_storeu_ps(tl.as_mut_ptr(), t);
+    }
+    let mut s0: f64 = lanes.iter().map(|&v| f64::from(v)).sum();
+    let mut t0: f64 = tl.iter().map(|&v| f64::from(v)).sum();
+    for j in full..n {
+        if y[j] > 0.0 {
+            s0 += f64::from(g[j]);
+            t0 += f64::from(g[j] * (x[j] - m));
+        }
+    }
+    (s0, t0)
 }
 
 /// What the input gradient of a batch norm needs besides the tensors: statistics,

@@ -32,8 +32,10 @@ impl Pooled for f64 {
     }
 }
 
-/// Buffers kept per thread (more are dropped on return).
-const KEEP: usize = 10;
+/// Buffers kept per thread (more are dropped on return): enough for everything a fused
+/// train-mode chain keeps from its forward to its backward (about four per block) plus
+/// the kernels' temporaries, so that a training step allocates nothing after the first.
+const KEEP: usize = 48;
 
 /// A scratch buffer of `len` elements (unspecified contents) returned to the pool on drop.
 pub(crate) struct Scratch<T: Pooled> {
