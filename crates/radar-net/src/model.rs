@@ -75,7 +75,10 @@ impl CylConv2d {
             candle_core::bail!("CylConv2d: weight is not 4-D: {:?}", self.weight.dims())
         };
         if self.pad != k / 2 {
-            candle_core::bail!("CylConv2d: fused chains need padding k / 2, got {}", self.pad)
+            candle_core::bail!(
+                "CylConv2d: fused chains need padding k / 2, got {}",
+                self.pad
+            )
         }
         Ok(kernels::ConvSpec {
             ci,
@@ -633,7 +636,11 @@ impl RadarLoc {
             c.spec()
         };
         if stem {
-            units.push(kernels::Unit::Stem(conv_bn(&self.conv0, &self.bn0, &mut parts)?));
+            units.push(kernels::Unit::Stem(conv_bn(
+                &self.conv0,
+                &self.bn0,
+                &mut parts,
+            )?));
             bns.push(&self.bn0);
         }
         for blk in blocks {

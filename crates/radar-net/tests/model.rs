@@ -281,3 +281,98 @@ fn inference_path_matches_the_autograd_graph_in_eval_mode() -> Result<()> {
     assert_eq!(paper.forward_t(&x, false)?.dims(), [1, 256]);
     Ok(())
 }
+
+#[test]
+fn fused_training_path_matches_the_per_layer_graph() -> Result<()> {
+    // forward_t(train) runs the trunk as two fused nodes; forward_graph_t(train) one op per
+    // layer. Same weights: descriptors, every gradient (incl. the input's) and the
+    // running statistics must agree. Batch 1 and 3, a non-square image.
+    for (dtype, tol) in [(DType::F64, 1e-10), (DType::F32, 2e-4)] {
+        for (b, h, w) in [(1usize, 64usize, 96usize), (3, 32, 64)] {
+            let (fused, vm) = fresh(&RadarLocConfig::default(), dtype)?;
+            let snapshot = || -> Result<HashMap<String, Tensor>> {
+                Ok(vm
+                    .data()
+                    .lock()
+                    .map_err(|_| anyhow::anyhow!("poisoned"))?
+                    .iter()
+                    .map(|(k, v)| Ok((k.clone(), v.as_tensor().copy()?)))
+                    .collect::<Result<_>>()?)
+            };
+            // non-trivial BN affine parameters
+            for (k, v) in vm
+                .data()
+                .lock()
+                .map_err(|_| anyhow::anyhow!("poisoned"))?
+                .iter()
+            {
+                if k.contains("bn") || k.contains("downsample.1") {
+                    if !radarloc_radar_net::is_buffer(k) {
+                        let r = (Tensor::randn(0f64, 0.3, v.dims(), &Device::Cpu)?
+                            .to_dtype(dtype)?
+                            + v.as_tensor())?;
+                        v.set(&r)?;
+                    }
+                }
+            }
+            let vm2: HashMap<String, candle_core::Var> = snapshot()?
+                .into_iter()
+                .map(|(k, t)| Ok((k, candle_core::Var::from_tensor(&t)?)))
+                .collect::<Result<_>>()?;
+            let graph = RadarLoc::new(
+                &RadarLocConfig::default(),
+                VarBuilder::from_tensors(
+                    vm2.iter()
+                        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+                        .collect(),
+                    dtype,
+                    &Device::Cpu,
+                ),
+            )?;
+            let x = candle_core::Var::from_tensor(
+                &Tensor::randn(0f64, 1f64, (b, 1, h, w), &Device::Cpu)?.to_dtype(dtype)?,
+            )?;
+            let da = fused.forward_t(x.as_tensor(), true)?;
+            let db = graph.forward_graph_t(x.as_tensor(), true)?;
+            let tag = format!("{dtype:?} batch {b} {h}x{w}");
+            let r = common::rel_to_max(&da, &db)?;
+            assert!(r < tol, "{tag} descriptors: {r:.2e}");
+            // a loss that mixes the descriptors of the batch
+            let loss = |d: &Tensor| -> Result<Tensor> {
+                let wts = Tensor::arange(1u32, (d.elem_count() + 1) as u32, &Device::Cpu)?
+                    .to_dtype(dtype)?
+                    .reshape(d.dims())?
+                    .sin()?;
+                Ok(((d * wts)?.sum_all()? + d.sqr()?.sum_all()?)?)
+            };
+            let ga = loss(&da)?.backward()?;
+            let gb = loss(&db)?.backward()?;
+            let (gx, gy) = (ga.get(x.as_tensor()), gb.get(x.as_tensor()));
+            let (Some(gx), Some(gy)) = (gx, gy) else {
+                anyhow::bail!("{tag}: no input gradient")
+            };
+            let r = common::rel_to_max(gx, gy)?;
+            assert!(r < tol, "{tag} input gradient: {r:.2e}");
+            let data = vm.data().lock().map_err(|_| anyhow::anyhow!("poisoned"))?;
+            let mut checked = 0;
+            for (k, v) in data.iter() {
+                let other = vm2[k].as_tensor();
+                if radarloc_radar_net::is_buffer(k) {
+                    if !k.ends_with("num_batches_tracked") {
+                        let r = common::rel_to_max(v.as_tensor(), other)?;
+                        assert!(r < tol, "{tag} {k}: {r:.2e}");
+                    }
+                    continue;
+                }
+                let (Some(p), Some(q)) = (ga.get(v.as_tensor()), gb.get(other)) else {
+                    anyhow::bail!("{tag}: no gradient for {k}")
+                };
+                let r = common::rel_to_max(p, q)?;
+                assert!(r < tol, "{tag} grad {k}: {r:.2e}");
+                checked += 1;
+            }
+            assert_eq!(checked, 44, "{tag}");
+        }
+    }
+    Ok(())
+}

@@ -442,7 +442,15 @@ impl BwdCoef<'_> {
     }
 
     /// `dx` of a `(B, C, hw)` batch into `dx` (every element written).
-    pub(crate) fn input<T: WithDType>(&self, x: &[T], y: &[T], dy: &[T], c: usize, hw: usize, dx: &mut [T]) {
+    pub(crate) fn input<T: WithDType>(
+        &self,
+        x: &[T],
+        y: &[T],
+        dy: &[T],
+        c: usize,
+        hw: usize,
+        dx: &mut [T],
+    ) {
         for_chunks_mut(dx, hw, |i, dxp| {
             let r = i * hw..(i + 1) * hw;
             self.plane(i % c, &x[r.clone()], &y[r.clone()], &dy[r], dxp);
@@ -450,7 +458,14 @@ impl BwdCoef<'_> {
     }
 
     /// `dx` of a `(B, C, hw)` batch written over `dy`.
-    pub(crate) fn input_in_place<T: WithDType>(&self, x: &[T], y: &[T], dy: &mut [T], c: usize, hw: usize) {
+    pub(crate) fn input_in_place<T: WithDType>(
+        &self,
+        x: &[T],
+        y: &[T],
+        dy: &mut [T],
+        c: usize,
+        hw: usize,
+    ) {
         for_chunks_mut(dy, hw, |i, gp| {
             let r = i * hw..(i + 1) * hw;
             self.plane_in_place(i % c, &x[r.clone()], &y[r], gp);

@@ -35,7 +35,12 @@ pub struct ConvSpec {
 
 impl ConvSpec {
     fn geom(&self, dims: [usize; 4]) -> Result<CylConvGeom> {
-        CylConvGeom::new(&dims, &[self.co, self.ci, self.k, self.k], self.stride, self.k / 2)
+        CylConvGeom::new(
+            &dims,
+            &[self.co, self.ci, self.k, self.k],
+            self.stride,
+            self.k / 2,
+        )
     }
     /// Elements of `[w, gamma, beta]` in the parameter pack.
     fn pack_len(&self) -> usize {
@@ -275,7 +280,10 @@ fn unit_fwd<T: Elem>(
                 ds: sd,
             })
         }
-        _ => bail!("train-chain: unit {u:?} got {} parameter sets", params.len()),
+        _ => bail!(
+            "train-chain: unit {u:?} got {} parameter sets",
+            params.len()
+        ),
     }
 }
 
@@ -498,7 +506,10 @@ impl<T: Elem> CustomOp2 for TrainChain<T> {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let &[b, c, h, w] = l1.dims() else {
-            bail!("train-chain: expected a (B, C, H, W) input, got {:?}", l1.dims())
+            bail!(
+                "train-chain: expected a (B, C, H, W) input, got {:?}",
+                l1.dims()
+            )
         };
         if s1.dtype() != T::DTYPE || s2.dtype() != T::DTYPE {
             bail!(
