@@ -131,10 +131,13 @@ impl CustomOp3 for BatchNormOp {
         y.par_chunks_mut(ROWS * c.max(1))
             .zip(x.par_chunks(ROWS * c.max(1)))
             .for_each(|(yc, xc)| {
+                // zipped iterators (no bounds checks) so the channel loop vectorises
                 for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
-                    for j in 0..c {
-                        let v = xr[j] * scale[j] + shift[j];
-                        yr[j] = if relu { v.max(0.0) } else { v };
+                    let it = yr.iter_mut().zip(xr).zip(scale.iter().zip(&shift));
+                    if relu {
+                        it.for_each(|((y, &x), (&a, &b))| *y = (x * a + b).max(0.0));
+                    } else {
+                        it.for_each(|((y, &x), (&a, &b))| *y = x * a + b);
                     }
                 }
             });
@@ -213,10 +216,16 @@ impl CustomOp3 for BatchNormBwd {
                     .zip(yc.chunks_exact(c))
                     .zip(gc.chunks_exact(c))
                 {
-                    for j in 0..c {
-                        let g = masked(yr[j], gr[j]);
-                        a[j] += g;
-                        b[j] += g * ((xr[j] - mean[j]) * inv[j]);
+                    for ((((a, b), (&xv, &yv)), &gv), (&m, &iv)) in a
+                        .iter_mut()
+                        .zip(b.iter_mut())
+                        .zip(xr.iter().zip(yr))
+                        .zip(gr)
+                        .zip(mean.iter().zip(inv))
+                    {
+                        let g = masked(yv, gv);
+                        *a += g;
+                        *b += g * ((xv - m) * iv);
                     }
                 }
                 (widen(a), widen(b))
@@ -236,6 +245,8 @@ impl CustomOp3 for BatchNormBwd {
             sgx.iter().map(|&v| v as f32).collect(),
         );
         let k: Vec<f32> = (0..c).map(|j| self.gamma[j] * inv[j]).collect();
+        let sg_n: Vec<f32> = sgf.iter().map(|v| v / nf).collect();
+        let sgx_n: Vec<f32> = sgxf.iter().map(|v| v / nf).collect();
         let train = self.train;
         out[..n * c]
             .par_chunks_mut(ROWS * c.max(1))
@@ -249,14 +260,22 @@ impl CustomOp3 for BatchNormBwd {
                     .zip(yc.chunks_exact(c))
                     .zip(gc.chunks_exact(c))
                 {
-                    for j in 0..c {
-                        let g = masked(yr[j], gr[j]);
-                        or[j] = if train {
-                            let xh = (xr[j] - mean[j]) * inv[j];
-                            k[j] * (g - sgf[j] / nf - xh * sgxf[j] / nf)
-                        } else {
-                            k[j] * g
-                        };
+                    if train {
+                        for (((((o, &xv), &yv), &gv), (&m, &iv)), (&kj, (&a, &b))) in or
+                            .iter_mut()
+                            .zip(xr)
+                            .zip(yr)
+                            .zip(gr)
+                            .zip(mean.iter().zip(inv))
+                            .zip(k.iter().zip(sg_n.iter().zip(&sgx_n)))
+                        {
+                            let xh = (xv - m) * iv;
+                            *o = kj * (masked(yv, gv) - a - xh * b);
+                        }
+                    } else {
+                        for (((o, &yv), &gv), &kj) in or.iter_mut().zip(yr).zip(gr).zip(&k) {
+                            *o = kj * masked(yv, gv);
+                        }
                     }
                 }
             });

@@ -221,8 +221,15 @@ pub(crate) fn build_kernel_map(
     let per_chunk: Vec<Vec<(Vec<u32>, Vec<u32>)>> = (0..nchunks)
         .into_par_iter()
         .map(|ch| {
-            let mut lists: Vec<(Vec<u32>, Vec<u32>)> = vec![(Vec::new(), Vec::new()); kvol];
-            for col in ch * chunk..((ch + 1) * chunk).min(ncols) {
+            let (c0, c1) = (ch * chunk, ((ch + 1) * chunk).min(ncols));
+            // an offset pairs each output voxel with at most one input voxel: reserving the
+            // chunk's voxel count per offset avoids regrowing (copying, re-faulting) the lists;
+            // untouched reserved pages are never faulted in
+            let nv = (output.col_start[c1] - output.col_start[c0]) as usize;
+            let mut lists: Vec<(Vec<u32>, Vec<u32>)> = (0..kvol)
+                .map(|_| (Vec::with_capacity(nv), Vec::with_capacity(nv)))
+                .collect();
+            for col in c0..c1 {
                 let ck = output.col_keys[col];
                 let [b, ox, oy] = column_xy(ck);
                 let (os, oe) = (
@@ -275,34 +282,44 @@ pub(crate) fn build_kernel_map(
             lists
         })
         .collect();
-    // per offset: concatenate the chunks (in column order = output key order)
-    let mut per: Vec<(Vec<u32>, Vec<u32>)> = Vec::with_capacity(kvol);
-    let mut chunks: Vec<std::vec::IntoIter<(Vec<u32>, Vec<u32>)>> =
-        per_chunk.into_iter().map(|v| v.into_iter()).collect();
-    for _ in 0..kvol {
-        let (mut i, mut o) = (Vec::new(), Vec::new());
-        for ch in chunks.iter_mut() {
-            if let Some((ci, co)) = ch.next() {
-                if i.is_empty() {
-                    i = ci;
-                    o = co;
-                } else {
-                    i.extend_from_slice(&ci);
-                    o.extend_from_slice(&co);
-                }
-            }
+    // per offset: concatenate the chunks (in column order = output key order) straight into
+    // the final arrays
+    let total: usize = per_chunk
+        .iter()
+        .flat_map(|c| c.iter().map(|l| l.0.len()))
+        .sum();
+    let mut starts = Vec::with_capacity(kvol + 1);
+    starts.push(0usize);
+    let (mut inp, mut out) = (Vec::with_capacity(total), Vec::with_capacity(total));
+    for k in 0..kvol {
+        for c in &per_chunk {
+            inp.extend_from_slice(&c[k].0);
+            out.extend_from_slice(&c[k].1);
         }
-        per.push((i, o));
+        starts.push(inp.len());
     }
+    drop(per_chunk);
     if !output.rows_sorted {
         // visiting order is key order; group by output row for the row-range partition
-        per.par_iter_mut().for_each(|(i, o)| {
+        let mut ranges: Vec<(&mut [u32], &mut [u32])> = Vec::with_capacity(kvol);
+        let (mut ri, mut ro) = (inp.as_mut_slice(), out.as_mut_slice());
+        for k in 0..kvol {
+            let n = starts[k + 1] - starts[k];
+            let (a, b) = std::mem::take(&mut ri).split_at_mut(n);
+            let (c, d) = std::mem::take(&mut ro).split_at_mut(n);
+            ranges.push((a, c));
+            ri = b;
+            ro = d;
+        }
+        ranges.into_par_iter().for_each(|(i, o)| {
             let mut p: Vec<(u32, u32)> = o.iter().copied().zip(i.iter().copied()).collect();
             p.sort_unstable();
-            (*o, *i) = p.into_iter().unzip();
+            for ((di, do_), (po, pi)) in i.iter_mut().zip(o.iter_mut()).zip(p) {
+                *di = pi;
+                *do_ = po;
+            }
         });
     }
-    let (starts, inp, out) = concat(per);
     KernelMap {
         kernel,
         stride,
