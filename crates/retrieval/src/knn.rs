@@ -162,7 +162,7 @@ impl Default for KnnConfig {
         Self {
             query_block: 128,
             map_block: 2048,
-            extra_candidates: 32,
+            extra_candidates: 16,
             kernel: KnnKernel::Auto,
         }
     }
@@ -260,17 +260,12 @@ impl DescriptorIndex {
         let squared_norms: Vec<f32> = map
             .as_slice()
             .chunks_exact(map.dim())
-            .map(|r| r.iter().map(|v| v * v).sum())
+            .map(sum_of_squares::<f32>)
             .collect();
         let max_norm = map
             .as_slice()
             .chunks_exact(map.dim())
-            .map(|r| {
-                r.iter()
-                    .map(|&v| f64::from(v) * f64::from(v))
-                    .sum::<f64>()
-                    .sqrt()
-            })
+            .map(|r| sum_of_squares::<f64>(r).sqrt())
             .fold(0.0, f64::max);
         let dim = map.dim();
         #[cfg(target_arch = "x86_64")]
@@ -352,10 +347,7 @@ impl DescriptorIndex {
         capacity: usize,
     ) -> (Vec<usize>, Vec<f32>) {
         let nq = block.len() / dim;
-        let q_norms: Vec<f32> = block
-            .chunks_exact(dim)
-            .map(|r| r.iter().map(|v| v * v).sum())
-            .collect();
+        let q_norms: Vec<f32> = block.chunks_exact(dim).map(sum_of_squares::<f32>).collect();
         let mut tops: Vec<TopCandidates> = (0..nq).map(|_| TopCandidates::new(capacity)).collect();
         let mb = self.config.map_block;
         match &self.layout {
@@ -527,6 +519,37 @@ fn exact_squared_distance_lanes(a: &[f32], b: &[f32]) -> f64 {
     while width > 0 {
         for l in 0..width {
             acc[l] += acc[l + width];
+        }
+        width /= 2;
+    }
+    acc[0]
+}
+
+/// Σ v² of an f32 row in `T` (f32 or f64) with 16 interleaved partial sums, so it
+/// vectorises. The order only changes rounding, which the error bound of the search allows
+/// for (it holds for any summation order).
+fn sum_of_squares<T>(row: &[f32]) -> T
+where
+    T: Copy + Default + From<f32> + std::ops::Add<Output = T> + std::ops::Mul<Output = T>,
+{
+    const LANES: usize = 16;
+    let mut acc = [T::default(); LANES];
+    let chunks = row.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for l in 0..LANES {
+            let v = T::from(chunk[l]);
+            acc[l] = acc[l] + v * v;
+        }
+    }
+    for (l, &v) in rest.iter().enumerate() {
+        let v = T::from(v);
+        acc[l] = acc[l] + v * v;
+    }
+    let mut width = LANES / 2;
+    while width > 0 {
+        for l in 0..width {
+            acc[l] = acc[l] + acc[l + width];
         }
         width /= 2;
     }

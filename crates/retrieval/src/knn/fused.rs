@@ -24,7 +24,7 @@
 
 use std::arch::x86_64::{
     __m512, _mm512_cmp_ps_mask, _mm512_fmadd_ps, _mm512_load_ps, _mm512_set1_ps, _mm512_setzero_ps,
-    _mm512_storeu_ps, _CMP_LT_OQ,
+    _mm512_storeu_ps, _mm_prefetch, _CMP_LT_OQ, _MM_HINT_T0,
 };
 
 use super::TopCandidates;
@@ -33,6 +33,8 @@ use super::TopCandidates;
 pub(super) const NR: usize = 32;
 /// Queries per micro-kernel group (2 × 14 = 28 accumulator registers).
 pub(super) const MR: usize = 14;
+/// How many dimensions (panel rows of 128 bytes) ahead the kernel prefetches.
+const PREFETCH_ROWS: usize = 8;
 
 /// One 64-byte-aligned cache line of 16 floats: the storage unit of the packed panels.
 #[derive(Debug, Clone, Copy)]
@@ -57,13 +59,23 @@ impl PackedMap {
         let panels = rows.div_ceil(NR);
         let mut lines = vec![Line([0.0; 16]); panels * dim * NR / 16];
         let mut norms = vec![Line([f32::INFINITY; 16]); panels * NR / 16];
-        for (j, row) in data.chunks_exact(dim).enumerate() {
-            let (p, lane) = (j / NR, j % NR);
-            for (kk, &v) in row.iter().enumerate() {
-                let at = (p * dim + kk) * NR + lane;
-                lines[at / 16].0[at % 16] = v;
+        for (panel, rows) in lines
+            .chunks_exact_mut(dim * NR / 16)
+            .zip(data.chunks(dim * NR))
+        {
+            // One panel: dim rows of NR floats (two lines each).
+            for (kk, pair) in panel.chunks_exact_mut(2).enumerate() {
+                let [low, high] = pair else {
+                    unreachable!("chunks_exact_mut(2)")
+                };
+                for (lane, row) in rows.chunks_exact(dim).enumerate() {
+                    let line = if lane < 16 { &mut *low } else { &mut *high };
+                    line.0[lane % 16] = row[kk];
+                }
             }
-            norms[j / 16].0[j % 16] = squared_norms[j];
+        }
+        for (j, &norm) in squared_norms.iter().enumerate() {
+            norms[j / 16].0[j % 16] = norm;
         }
         Self {
             lines,
@@ -158,6 +170,11 @@ unsafe fn panel(
         let mut b = map.lines.as_ptr().add(p * dim * 2).cast::<f32>();
         let mut a = group.as_ptr();
         for _ in 0..dim {
+            // The panel streams from L2: ask for the lines PREFETCH_ROWS dims ahead (past
+            // the panel's end they are the next panel's, the next one this loop visits;
+            // prefetches never fault).
+            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PREFETCH_ROWS * NR).cast());
+            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PREFETCH_ROWS * NR + 16).cast());
             let b0 = _mm512_load_ps(b);
             let b1 = _mm512_load_ps(b.add(16));
             for i in 0..MR {
