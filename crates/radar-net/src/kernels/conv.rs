@@ -8,7 +8,7 @@
 
 use super::direct;
 use super::gemm_util::{matmul, outer_parallelism, View};
-use super::scratch::{Pooled, Scratch};
+use super::scratch::{for_chunks_mut, map_chunks, Pooled, Scratch};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
 use gemm::Parallelism;
@@ -18,7 +18,8 @@ use rayon::prelude::*;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ConvAlgo {
     /// [`ConvAlgo::Direct`] where it is available and faster for the shape, else
-    /// [`ConvAlgo::Gemm`].
+    /// [`ConvAlgo::Gemm`]; strided 1 × 1 convolutions (forward and backward-weight) as one
+    /// GEMM per image on the subsampled input.
     #[default]
     Auto,
     /// im2col / col2im + the `gemm` crate (any CPU, f32 and f64).
@@ -460,14 +461,18 @@ impl Elem for f32 {
         out: &mut [f32],
         epi: &Epilogue<'_, f32>,
     ) {
-        if ConvAlgo::Auto.direct(g, DIRECT_FWD_MIN_PIXELS) {
+        if is_strided_pointwise(g) {
+            fwd_strided_pointwise(g, x, w, out, epi)
+        } else if ConvAlgo::Auto.direct(g, DIRECT_FWD_MIN_PIXELS) {
             direct::fwd_into(g, x, w, out, epi)
         } else {
             fwd_into(g, x, w, out, epi)
         }
     }
     fn conv_bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
-        if ConvAlgo::Auto.direct(g, DIRECT_BWDW_MIN_PIXELS) {
+        if is_strided_pointwise(g) {
+            bwd_weight_strided_pointwise(g, x, dout)
+        } else if ConvAlgo::Auto.direct(g, DIRECT_BWDW_MIN_PIXELS) {
             direct::bwd_weight(g, x, dout)
         } else {
             bwd_weight(g, x, dout)
@@ -490,10 +495,18 @@ impl Elem for f64 {
         out: &mut [f64],
         epi: &Epilogue<'_, f64>,
     ) {
-        fwd_into(g, x, w, out, epi)
+        if is_strided_pointwise(g) {
+            fwd_strided_pointwise(g, x, w, out, epi)
+        } else {
+            fwd_into(g, x, w, out, epi)
+        }
     }
     fn conv_bwd_weight(g: &CylConvGeom, x: &[f64], dout: &[f64]) -> Vec<f64> {
-        bwd_weight(g, x, dout)
+        if is_strided_pointwise(g) {
+            bwd_weight_strided_pointwise(g, x, dout)
+        } else {
+            bwd_weight(g, x, dout)
+        }
     }
     fn pow_sum(plane: &[f64], p: f64, eps: f64) -> f64 {
         plane.iter().map(|&v| v.max(eps).powf(p)).sum()
@@ -505,6 +518,78 @@ pub(crate) fn fwd<T: Pooled>(g: &CylConvGeom, x: &[T], w: &[T]) -> Vec<T> {
     let mut out = vec![T::from_f64(0.0); g.b * g.out_img()];
     fwd_into(g, x, w, &mut out, &Epilogue::none());
     out
+}
+
+/// A strided 1 × 1 convolution without padding (the downsample branches): its im2col
+/// matrix is the subsampled input itself.
+fn is_strided_pointwise(g: &CylConvGeom) -> bool {
+    g.k == 1 && g.pad == 0 && g.stride > 1
+}
+
+/// `sub[ci][oh·Wo + ow] = x[ci][oh·s][ow·s]` for one image (every element written).
+fn subsample<T: Copy>(g: &CylConvGeom, x: &[T], sub: &mut [T]) {
+    let (s, npix) = (g.stride, g.npix());
+    for ci in 0..g.ci {
+        let plane = &x[ci * g.h * g.w..(ci + 1) * g.h * g.w];
+        for (oh, d) in sub[ci * npix..(ci + 1) * npix]
+            .chunks_exact_mut(g.wo)
+            .enumerate()
+        {
+            let row = &plane[oh * s * g.w..];
+            for (o, v) in d.iter_mut().zip(row.iter().step_by(s)) {
+                *o = *v;
+            }
+        }
+    }
+}
+
+/// Forward of a strided 1 × 1 convolution: `out[b] = W · subsample(x[b])`, one image per
+/// GEMM (images in parallel), `epi` applied per image.
+fn fwd_strided_pointwise<T: Pooled>(
+    g: &CylConvGeom,
+    x: &[T],
+    w: &[T],
+    out: &mut [T],
+    epi: &Epilogue<'_, T>,
+) {
+    let npix = g.npix();
+    for_chunks_mut(out, g.out_img(), |i, o| {
+        let mut sub = Scratch::take(g.ci * npix);
+        subsample(g, &x[i * g.in_img()..(i + 1) * g.in_img()], &mut sub);
+        let (l, r) = (View::rm(w, g.ci), View::rm(&sub, npix));
+        matmul(g.co, npix, g.ci, o, false, l, r, Parallelism::None);
+        epi.apply(i, npix, o);
+    });
+}
+
+/// Backward-weight of a strided 1 × 1 convolution: `dW = Σ_b dout[b] · subsample(x[b])ᵀ`.
+fn bwd_weight_strided_pointwise<T: Pooled>(g: &CylConvGeom, x: &[T], dout: &[T]) -> Vec<T> {
+    let npix = g.npix();
+    let wlen = g.co * g.ci;
+    let one = |i: usize, d: &[T], dw: &mut [T], acc: bool| {
+        let mut sub = Scratch::take(g.ci * npix);
+        subsample(g, &x[i * g.in_img()..(i + 1) * g.in_img()], &mut sub);
+        let (l, r) = (View::rm(d, npix), View::rm_t(&sub, npix));
+        matmul(g.co, g.ci, npix, dw, acc, l, r, Parallelism::None);
+    };
+    let mut dw = vec![T::from_f64(0.0); wlen];
+    if rayon::current_num_threads() > 1 {
+        let parts = map_chunks(dout, g.out_img(), |i, d| {
+            let mut p = vec![T::from_f64(0.0); wlen];
+            one(i, d, &mut p, false);
+            p
+        });
+        for p in parts {
+            for (o, v) in dw.iter_mut().zip(&p) {
+                *o += *v;
+            }
+        }
+    } else {
+        for (i, d) in dout.chunks_exact(g.out_img()).enumerate() {
+            one(i, d, &mut dw, i > 0);
+        }
+    }
+    dw
 }
 
 /// [`fwd`] into `out` (every element written), with `epi` applied to each image.
@@ -711,6 +796,13 @@ impl CustomOp2 for CylConv {
     ) -> Result<(CpuStorage, Shape)> {
         let g = CylConvGeom::new(l1.dims(), l2.dims(), self.stride, self.pad)?;
         let out = match (s1, s2) {
+            _ if self.algo == ConvAlgo::Auto && is_strided_pointwise(&g) => {
+                dispatch2!(self.name(), s1, l1, s2, l2, |x, w| {
+                    let mut out = vec![WithDType::from_f64(0.0); g.b * g.out_img()];
+                    fwd_strided_pointwise(&g, x, w, &mut out, &Epilogue::none());
+                    out
+                })
+            }
             (CpuStorage::F32(_), CpuStorage::F32(_))
                 if self.algo.direct(&g, DIRECT_FWD_MIN_PIXELS) =>
             {
@@ -805,6 +897,11 @@ impl CustomOp2 for CylConvBwdWeight {
             )
         }
         let out = match (s1, s2) {
+            _ if self.algo == ConvAlgo::Auto && is_strided_pointwise(g) => {
+                dispatch2!(self.name(), s1, l1, s2, l2, |x, d| {
+                    bwd_weight_strided_pointwise(g, x, d)
+                })
+            }
             (CpuStorage::F32(_), CpuStorage::F32(_))
                 if self.algo.direct(g, DIRECT_BWDW_MIN_PIXELS) =>
             {

@@ -258,6 +258,9 @@ fn unit_fwd<T: Elem>(
                     sd.g
                 )
             }
+            // statistics in the documented order bn1, bn2, bn_ds (computed ds, 1, 2)
+            let k = stats.len();
+            stats[k - 3..].rotate_left(1);
             let (sc2, sh2) = s2.affine(p2);
             let (scd, shd) = sd.affine(pd);
             let co = s2.g.co;
