@@ -451,6 +451,11 @@ pub(crate) trait Elem: Pooled {
     fn pow_sum(plane: &[Self], p: f64, eps: f64) -> f64;
     /// Backward-weight ([`ConvAlgo::Auto`]'s choice of kernel).
     fn conv_bwd_weight(g: &CylConvGeom, x: &[Self], dout: &[Self]) -> Vec<Self>;
+    /// Backward-input into `dx` ([`ConvAlgo::Auto`]'s choice of kernel; added to `dx`
+    /// when `acc`).
+    fn conv_bwd_input_into(g: &CylConvGeom, dout: &[Self], w: &[Self], dx: &mut [Self], acc: bool) {
+        bwd_input_into(g, dout, w, dx, acc)
+    }
 }
 
 impl Elem for f32 {
@@ -467,6 +472,13 @@ impl Elem for f32 {
             direct::fwd_into(g, x, w, out, epi)
         } else {
             fwd_into(g, x, w, out, epi)
+        }
+    }
+    fn conv_bwd_input_into(g: &CylConvGeom, dout: &[f32], w: &[f32], dx: &mut [f32], acc: bool) {
+        if !acc && flipped_direct_applies(g) && ConvAlgo::Auto.direct(g, DIRECT_BWDI_MIN_PIXELS) {
+            bwd_input_flipped_direct(g, dout, w, dx)
+        } else {
+            bwd_input_into(g, dout, w, dx, acc)
         }
     }
     fn conv_bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
@@ -518,6 +530,39 @@ pub(crate) fn fwd<T: Pooled>(g: &CylConvGeom, x: &[T], w: &[T]) -> Vec<T> {
     let mut out = vec![T::from_f64(0.0); g.b * g.out_img()];
     fwd_into(g, x, w, &mut out, &Epilogue::none());
     out
+}
+
+/// Input images from which [`ConvAlgo::Auto`] runs a stride-1 backward-input as the
+/// direct forward kernel on flipped weights (faster than GEMM + col2im from 16 × 48 on).
+const DIRECT_BWDI_MIN_PIXELS: usize = 768;
+
+/// Stride 1 with "same" padding: the backward-input is itself a cylindrical convolution
+/// of the output gradient (same padding) with the flipped, transposed weights.
+fn flipped_direct_applies(g: &CylConvGeom) -> bool {
+    g.stride == 1 && 2 * g.pad + 1 == g.k && g.ho == g.h && g.wo == g.w
+}
+
+/// `dx = cyl_conv(dout, w')` with `w'[ci][co][a][b] = w[co][ci][k-1-a][k-1-b]`, on the
+/// direct forward kernel (`flipped_direct_applies(g)` must hold); overwrites `dx`.
+fn bwd_input_flipped_direct(g: &CylConvGeom, dout: &[f32], w: &[f32], dx: &mut [f32]) {
+    let k = g.k;
+    let mut wf = vec![0f32; g.ci * g.co * k * k];
+    for co in 0..g.co {
+        for ci in 0..g.ci {
+            for a in 0..k {
+                for b in 0..k {
+                    wf[((ci * g.co + co) * k + a) * k + b] =
+                        w[((co * g.ci + ci) * k + (k - 1 - a)) * k + (k - 1 - b)];
+                }
+            }
+        }
+    }
+    let gt = CylConvGeom {
+        ci: g.co,
+        co: g.ci,
+        ..*g
+    };
+    direct::fwd_into(&gt, dout, &wf, dx, &Epilogue::none());
 }
 
 /// A strided 1 × 1 convolution without padding (the downsample branches): its im2col
@@ -824,7 +869,7 @@ impl CustomOp2 for CylConv {
         let g = CylConvGeom::new(x.dims(), w.dims(), self.stride, self.pad)?;
         let grad = grad.contiguous()?;
         let dx = if x.track_op() {
-            Some(grad.apply_op2_no_bwd(w, &CylConvBwdInput { g })?)
+            Some(grad.apply_op2_no_bwd(w, &CylConvBwdInput { g, algo: self.algo })?)
         } else {
             None
         };
@@ -840,6 +885,7 @@ impl CustomOp2 for CylConv {
 /// `(dout, w) -> dx`.
 struct CylConvBwdInput {
     g: CylConvGeom,
+    algo: ConvAlgo,
 }
 
 impl CustomOp2 for CylConvBwdInput {
@@ -864,7 +910,17 @@ impl CustomOp2 for CylConvBwdInput {
                 l2.shape()
             )
         }
-        let out = dispatch2!(self.name(), s1, l1, s2, l2, |d, w| bwd_input(g, d, w));
+        let out = match (s1, s2) {
+            (CpuStorage::F32(_), CpuStorage::F32(_))
+                if flipped_direct_applies(g) && self.algo.direct(g, DIRECT_BWDI_MIN_PIXELS) =>
+            {
+                let n = self.name();
+                let mut dx = vec![0f32; g.b * g.in_img()];
+                bwd_input_flipped_direct(g, slice(s1, l1, n)?, slice(s2, l2, n)?, &mut dx);
+                CpuStorage::F32(dx)
+            }
+            _ => dispatch2!(self.name(), s1, l1, s2, l2, |d, w| bwd_input(g, d, w)),
+        };
         Ok((out, Shape::from((g.b, g.ci, g.h, g.w))))
     }
 }
@@ -943,8 +999,13 @@ pub fn cyl_conv2d_bwd_input(
     pad: usize,
 ) -> Result<Tensor> {
     let g = CylConvGeom::new(input_dims, weight.dims(), stride, pad)?;
-    dout.contiguous()?
-        .apply_op2_no_bwd(&weight.contiguous()?, &CylConvBwdInput { g })
+    dout.contiguous()?.apply_op2_no_bwd(
+        &weight.contiguous()?,
+        &CylConvBwdInput {
+            g,
+            algo: ConvAlgo::Auto,
+        },
+    )
 }
 
 /// Backward-weight of [`cyl_conv2d`] alone (for benchmarks and tests): `dw` for `dout`.

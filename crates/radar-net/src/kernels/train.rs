@@ -14,7 +14,7 @@
 //! [`ChainStats`] after the forward, for the caller's running-statistics update.
 
 use super::bn::{bwd_sums, channel_stats, BwdCoef};
-use super::conv::{bwd_input_into, slice, CylConvGeom, Elem, Epilogue};
+use super::conv::{slice, CylConvGeom, Elem, Epilogue};
 use super::scratch::{for_chunks_mut, Scratch};
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
@@ -426,7 +426,7 @@ impl<T: Elem> TrainChain<T> {
                     dpack[wo..wo + wl].copy_from_slice(&dw);
                     if need_dx {
                         let mut d = Scratch::take(input.len());
-                        bwd_input_into(&s.g, &dz, p0.w, &mut d, false);
+                        T::conv_bwd_input_into(&s.g, &dz, p0.w, &mut d, false);
                         dx = Some(d);
                     }
                 }
@@ -458,7 +458,7 @@ impl<T: Elem> TrainChain<T> {
                     let dw2 = T::conv_bwd_weight(&c2.g, a1, &dz2);
                     dpack[o2.0..o2.0 + o2.1].copy_from_slice(&dw2);
                     let mut da1 = Scratch::take(a1.len());
-                    bwd_input_into(&c2.g, &dz2, p2.w, &mut da1, false);
+                    T::conv_bwd_input_into(&c2.g, &dz2, p2.w, &mut da1, false);
                     drop(dz2);
                     // relu(bn1(z1)) = a1: mask a1 > 0, dz1 over da1 in place
                     bn_bwd(
@@ -478,8 +478,8 @@ impl<T: Elem> TrainChain<T> {
                     dpack[od.0..od.0 + od.1].copy_from_slice(&dwd);
                     if need_dx {
                         let mut d = Scratch::take(input.len());
-                        bwd_input_into(&c1.g, &dz1, p1.w, &mut d, false);
-                        bwd_input_into(&ds.g, &dzd, pd.w, &mut d, true);
+                        T::conv_bwd_input_into(&c1.g, &dz1, p1.w, &mut d, false);
+                        T::conv_bwd_input_into(&ds.g, &dzd, pd.w, &mut d, true);
                         dx = Some(d);
                     }
                 }
