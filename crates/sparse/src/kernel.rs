@@ -4,8 +4,9 @@
 //! book with transposed weights) partitions the *output rows* into blocks; one rayon task owns
 //! a block and runs every offset for it, so the scatter-add never races and each block's
 //! output rows stay in cache while all offsets accumulate into them. The weight gradient
-//! splits every offset's pairs into chunks, computes a partial `Xᵀ · dY` per chunk and sums
-//! the partials per offset (again without shared writes).
+//! either runs the same output-row blocks over all offsets with one private gradient per
+//! thread (small `C_in · C_out`), or splits every offset's pairs into chunks, computes a
+//! partial `Xᵀ · dY` per chunk and sums the partials per offset (no shared writes either way).
 
 use crate::kmap::{RuleBook, BUCKET_ROWS};
 use gemm::Parallelism;
@@ -477,6 +478,55 @@ fn wgrad_tile_any<const R: usize, const NT: usize>(
     wgrad_tile::<R, NT>(part, x, cin, dy, cout, ci0, col0, ins, outs);
 }
 
+/// [`conv_weight_grad`] for small `cin × cout` (`cout % 16 == 0`): tasks own blocks of output
+/// rows and run every offset on them, so a block's `dy` rows are read from cache by all
+/// offsets (per-offset streaming re-read all of `dy` once per offset: 125 times for a 5×5×5
+/// conv); each thread accumulates a private `kvol · cin · cout` gradient, summed at the end.
+fn weight_grad_blocked(rb: &RuleBook, x: &[f32], cin: usize, dy: &[f32], cout: usize) -> Vec<f32> {
+    let (wk, kvol, n_out) = (cin * cout, rb.kvol, rb.n_out);
+    let bs = block_rows(n_out, cout);
+    (0..n_out.div_ceil(bs))
+        .into_par_iter()
+        .fold(
+            || vec![0f32; kvol * wk],
+            |mut acc, bi| {
+                let (lo, hi) = (bi * bs, ((bi + 1) * bs).min(n_out));
+                for (k, part) in acc.chunks_exact_mut(wk).enumerate() {
+                    if rb.identity == Some(k) {
+                        // pairs (r, r): rows lo..hi of both x and dy
+                        matmul(
+                            cin,
+                            cout,
+                            hi - lo,
+                            part,
+                            cout,
+                            true,
+                            &x[lo * cin..hi * cin],
+                            1,
+                            cin,
+                            &dy[lo * cout..hi * cout],
+                            cout,
+                            1,
+                        );
+                        continue;
+                    }
+                    let r = rb.range_for(k, lo, hi);
+                    if !r.is_empty() {
+                        wgrad_direct(part, x, cin, dy, cout, &rb.inp[r.clone()], &rb.out[r]);
+                    }
+                }
+                acc
+            },
+        )
+        .reduce(
+            || vec![0f32; kvol * wk],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                a
+            },
+        )
+}
+
 /// Weight gradient: `dW_k (cin × cout) = gather_k(x)ᵀ · gather_k(dy)` over the pairs of `rb`
 /// (input rows index `x`, output rows index `dy`). Returns `kvol · cin · cout` values.
 pub(crate) fn conv_weight_grad(
@@ -487,6 +537,9 @@ pub(crate) fn conv_weight_grad(
     cout: usize,
 ) -> Vec<f32> {
     let wk = cin * cout;
+    if wk > 0 && cout.is_multiple_of(16) && wk <= 64 * 64 && rb.n_out > 0 {
+        return weight_grad_blocked(rb, x, cin, dy, cout);
+    }
     let mut dw = vec![0f32; rb.kvol * wk];
     if wk == 0 {
         return dw;
