@@ -66,11 +66,11 @@
 //! accumulators; elsewhere a portable version of the same loops.
 //! The input gradient is the same kernel over the map grouped by input row (built once on
 //! first use and cached in the map; for odd submanifold kernels it is the mirrored map) with
-//! transposed weights; the weight gradient accumulates `x[i]ᵀ · dy[o]` in register tiles (8, 4 or 1
-//! input channels × 16–64 output columns): for small `C_in · C_out` (≤ 64 × 64) per block of
-//! output rows over all offsets (the block's `dy` rows stay in cache; one private gradient per
-//! thread, summed at the end), otherwise per offset over pair chunks (one partial per chunk,
-//! summed per offset). Batch norm (+ ReLU), add (+ ReLU) and ReLU are fused custom ops
+//! transposed weights; the weight gradient accumulates `x[i]ᵀ · dy[o]` in register tiles
+//! (8, 4 or 1 input channels × 16–64 output columns): for small `C_in · C_out` (≤ 64 × 64)
+//! per block of output rows over all offsets (the block's `dy` rows stay in cache; one
+//! private gradient per thread, summed at the end), otherwise per offset over pair chunks
+//! (one partial per chunk, summed per offset). Batch norm (+ ReLU), add (+ ReLU) and ReLU are fused custom ops
 //! too, so a network's hot path avoids chains of candle element-wise ops. f32 only, CPU only.
 //!
 //! Speed against spconv 2.3.8 (CPU) on the peers' scans: `benches/sparse_conv.rs`, figures in
