@@ -5,7 +5,9 @@
 //!   Parameter names are the PyTorch state-dict keys, so published weights load as they
 //!   are ([`weights::load_radarloc`]).
 //! * [`kernels`]: cylindrical convolution and the kernel = stride transposed convolution as
-//!   candle custom ops (CPU, f32/f64) with their own backward passes.
+//!   candle custom ops (CPU, f32/f64) with their own backward passes, and
+//!   [`kernels::train_chain`], which runs conv + BatchNorm + ReLU stems and BasicBlocks in
+//!   train mode as one autograd node (what `RadarLoc::forward_t(x, true)` uses).
 //! * [`Vgg16NetVlad`]: the VGG-16/NetVLAD baseline (cylindrical VGG-16 trunk, [`NetVlad`],
 //!   linear projection) on the same convolution kernels.
 //! * [`stock`]: the same ops with stock candle ops, the trusted (slow) reference.

@@ -1,10 +1,13 @@
 //! Cylindrical convolution: circular padding along the width (azimuth), zero padding
 //! along the height (range), square kernel, equal stride on both axes, no bias.
 //!
-//! Forward, backward-input and backward-weight are im2col/col2im + GEMM (`gemm` crate),
-//! with the circular padding fused into the index maps (no padded copy of the input is
-//! ever made). Images of a batch run in parallel on rayon; a batch of one parallelises
-//! inside the GEMM instead.
+//! The portable path: forward, backward-input and backward-weight as im2col/col2im + GEMM
+//! (`gemm` crate), with the circular padding fused into the index maps. Images of a batch
+//! run in parallel on rayon; a batch of one parallelises inside the GEMM instead.
+//! [`ConvAlgo::Auto`] takes the direct AVX-512 kernels (`direct.rs`) for f32 where they are
+//! faster: forward, backward-weight, and the stride-1 backward-input (a forward
+//! convolution of the output gradient with the flipped, transposed weights); strided
+//! 1 × 1 convolutions run as one GEMM per image on the subsampled input.
 
 use super::direct;
 use super::gemm_util::{matmul, outer_parallelism, View};
