@@ -291,13 +291,12 @@ fn fused_training_path_matches_the_per_layer_graph() -> Result<()> {
         for (b, h, w) in [(1usize, 64usize, 96usize), (3, 32, 64)] {
             let (fused, vm) = fresh(&RadarLocConfig::default(), dtype)?;
             let snapshot = || -> Result<HashMap<String, Tensor>> {
-                Ok(vm
-                    .data()
+                vm.data()
                     .lock()
                     .map_err(|_| anyhow::anyhow!("poisoned"))?
                     .iter()
                     .map(|(k, v)| Ok((k.clone(), v.as_tensor().copy()?)))
-                    .collect::<Result<_>>()?)
+                    .collect::<Result<_>>()
             };
             // non-trivial BN affine parameters
             for (k, v) in vm
@@ -306,13 +305,12 @@ fn fused_training_path_matches_the_per_layer_graph() -> Result<()> {
                 .map_err(|_| anyhow::anyhow!("poisoned"))?
                 .iter()
             {
-                if k.contains("bn") || k.contains("downsample.1") {
-                    if !radarloc_radar_net::is_buffer(k) {
-                        let r = (Tensor::randn(0f64, 0.3, v.dims(), &Device::Cpu)?
-                            .to_dtype(dtype)?
-                            + v.as_tensor())?;
-                        v.set(&r)?;
-                    }
+                if (k.contains("bn") || k.contains("downsample.1"))
+                    && !radarloc_radar_net::is_buffer(k)
+                {
+                    let r = (Tensor::randn(0f64, 0.3, v.dims(), &Device::Cpu)?.to_dtype(dtype)?
+                        + v.as_tensor())?;
+                    v.set(&r)?;
                 }
             }
             let vm2: HashMap<String, candle_core::Var> = snapshot()?

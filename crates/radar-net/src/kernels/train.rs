@@ -178,6 +178,7 @@ fn conv_stats<T: Elem>(
     Ok(ConvSaved { g, z, mean, invstd })
 }
 
+#[allow(clippy::large_enum_variant)] // a handful per forward, never moved in a loop
 enum UnitSaved<T: Elem> {
     Stem(ConvSaved<T>),
     Block {
