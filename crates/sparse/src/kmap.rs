@@ -74,11 +74,14 @@ impl RuleBook {
     }
 
     /// The bucket index (see `buckets`), built on first use.
+    ///
+    /// Built sequentially on purpose: callers reach it from inside rayon tasks, and a
+    /// parallel initialiser would let a thread blocked in `get_or_init` steal a task that
+    /// waits on the same `OnceLock` — a deadlock (seen in the race-freedom test).
     fn bucket_index(&self) -> &[u32] {
         self.buckets.get_or_init(|| {
             let nb = self.n_out.div_ceil(BUCKET_ROWS);
             let per: Vec<Vec<u32>> = (0..self.kvol)
-                .into_par_iter()
                 .map(|k| {
                     let (s, e) = (self.starts[k], self.starts[k + 1]);
                     let mut row = Vec::with_capacity(nb + 1);
