@@ -1,9 +1,12 @@
 //! `train-radar`: the paper's main experiment. Train RadarLoc (or the VGG-16/NetVLAD
 //! baseline, `network = "vgg16-netvlad"`) on the Sejong training split (outside the test
 //! regions), then evaluate it beside Ring key and ScanContext on every evaluation set,
-//! with and without randomly rotated queries (Table 2). Trained models of earlier runs
+//! with and without randomly rotated queries (Table 2). With `[baseline] vgg16_netvlad`
+//! ([`BaselineConfig`]; on in the synthetic default) the same run also trains the
+//! VGG-16/NetVLAD baseline on the same data, so every table holds Ring key, ScanContext,
+//! VGG-16/NetVLAD and RadarLoc. Trained models of earlier runs
 //! ([`TrainRadarRequest::with_runs`]) are evaluated on the same sets and rotations as extra
-//! rows, so one report can hold Ring key, ScanContext, VGG-16/NetVLAD and RadarLoc.
+//! rows.
 //!
 //! Rotations: the training roll and the evaluation's random query rotation are drawn in
 //! columns of the prepared 384-column image (multiples of 360° / 384) and applied before
@@ -24,7 +27,8 @@
 //! runs/<UTC time>/weights.safetensors      weights only (PyTorch state-dict names)
 //! runs/<UTC time>/report.json              every set's EvaluationReport + timings
 //! runs/<UTC time>/report.md                Table 2 layout + per-set Recall@N tables
-//! runs/<UTC time>/recall_<set>.png         Recall@N at 5 m (and 10 m)
+//! runs/<UTC time>/recall_<set>_<r>m.png    Recall@N at 5 m (and 10 m)
+//! runs/<UTC time>/vgg16-netvlad/           the [baseline] model: config, metrics, checkpoint, weights
 //! ```
 //!
 //! The model and loss code see no path: the trainer (crate `metric`) gets a batch source,
@@ -227,7 +231,31 @@ pub struct TrainRadarConfig {
     pub synthetic: SyntheticConfig,
     /// Use at most this many training readings (0: all), taken evenly along the list.
     pub max_train_readings: usize,
+    /// Baseline trained beside RadarLoc in the same run (`[baseline]`; default: none).
+    pub baseline: BaselineConfig,
 }
+
+/// The VGG-16/NetVLAD baseline trained in the same run as RadarLoc (`[baseline]`), so that
+/// every table of the run holds Ring key, ScanContext, VGG-16/NetVLAD and RadarLoc.
+///
+/// The baseline's network, input, trainer, augmentation and normalisation come from its
+/// own config file; its data, evaluation and seed are the run's (the `[synthetic]`,
+/// `[prepare]`, `[eval]`, `max_train_readings`, `train.seed` and `train.progress` of the
+/// RadarLoc config replace the file's), so both models are trained on the same readings
+/// and tuples and evaluated on the same sets and rotations. It is trained after RadarLoc
+/// into the run's `vgg16-netvlad/` folder (its own `config.toml`, `metrics.jsonl`,
+/// checkpoint and weights); a resumed run resumes it from there and retrains neither model
+/// past the epochs it already has.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BaselineConfig {
+    /// Config file of the VGG-16/NetVLAD baseline, relative to the repository root (or
+    /// absolute); `None`: no baseline.
+    pub vgg16_netvlad: Option<PathBuf>,
+}
+
+/// The baseline's folder inside a run folder.
+pub const BASELINE_DIR: &str = "vgg16-netvlad";
 
 impl TrainRadarConfig {
     /// Checks what can be checked before any data is read.
@@ -285,7 +313,52 @@ impl TrainRadarConfig {
         if self.eval.batch_size == 0 {
             return Err(bad("[eval] batch_size must be at least 1".into()));
         }
+        if self.baseline.vgg16_netvlad.is_some() && self.network != RadarModelKind::Radarloc {
+            return Err(bad(format!(
+                "[baseline] vgg16_netvlad trains a baseline beside RadarLoc, but network is {}",
+                self.network.name()
+            )));
+        }
         Ok(())
+    }
+
+    /// The resolved configuration of the `[baseline]` VGG-16/NetVLAD model (`None` when
+    /// there is none): its file (relative paths from `repo_root`) with this config's data,
+    /// evaluation, seed and progress settings ([`BaselineConfig`]), validated. The file must
+    /// select `network = "vgg16-netvlad"` and hold no `[baseline]` of its own.
+    pub fn baseline_config(&self, repo_root: &Path) -> Result<Option<TrainRadarConfig>> {
+        let Some(file) = &self.baseline.vgg16_netvlad else {
+            return Ok(None);
+        };
+        let path = repo_root.join(file);
+        let mut b: TrainRadarConfig = crate::config::load_toml_or_default(Some(&path))?;
+        let bad = |message: String| {
+            ExperimentError::Invalid(format!("[baseline] {}: {message}", path.display()))
+        };
+        if b.network != RadarModelKind::Vgg16Netvlad {
+            return Err(bad(format!(
+                "network is {}, expected vgg16-netvlad",
+                b.network.name()
+            )));
+        }
+        if b.baseline.vgg16_netvlad.is_some() {
+            return Err(bad(
+                "a baseline config cannot name a baseline of its own".into()
+            ));
+        }
+        self.share_data_with(&mut b);
+        b.validate().map_err(|e| bad(e.to_string()))?;
+        Ok(Some(b))
+    }
+
+    /// Gives `other` this config's data, evaluation, seed and progress settings.
+    fn share_data_with(&self, other: &mut TrainRadarConfig) {
+        other.synthetic = self.synthetic.clone();
+        other.prepare = self.prepare.clone();
+        other.eval = self.eval.clone();
+        other.max_train_readings = self.max_train_readings;
+        other.train.seed = self.train.seed;
+        other.train.progress = self.train.progress;
     }
 
     /// The network's total stride along azimuth, in input columns: its descriptor is
@@ -348,10 +421,26 @@ pub struct TrainRadarReport {
     pub seconds_train: f64,
     /// Seconds of evaluation.
     pub seconds_eval: f64,
+    /// The `[baseline]` model trained in this run, if any.
+    #[serde(default)]
+    pub baseline: Option<BaselineReport>,
     /// Recall@1 table.
     pub recall_at_1: Vec<Recall1>,
     /// Every set's full report.
     pub sets: Vec<EvaluationReport>,
+}
+
+/// What the `[baseline]` training of a run did.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BaselineReport {
+    /// Its folder (`<run>/vgg16-netvlad`).
+    pub run_dir: PathBuf,
+    /// Epochs it has.
+    pub epochs: usize,
+    /// Final training loss of this call's training (`None`: nothing left to train).
+    pub final_train_loss: Option<f64>,
+    /// Seconds of its training (this call).
+    pub seconds_train: f64,
 }
 
 /// Training images whose local descriptors initialise the NetVLAD centroids.
@@ -384,15 +473,36 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
     // The resolved config (on resume: the run's own, with the new epoch count if any).
     write_toml(&run_dir.join(CONFIG_FILE), cfg)?;
     let resume = match &req.resume {
-        Some(dir) => {
-            let path = dir.join(CHECKPOINT_FILE);
-            let bytes = std::fs::read(&path).map_err(|e| ExperimentError::io(&path, e))?;
-            let ck = Checkpoint::from_bytes(&bytes)
-                .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
-            truncate_metrics(&dir.join(METRICS_FILE), ck.epochs_done)?;
-            Some(ck)
-        }
+        Some(dir) => Some(read_checkpoint(dir)?),
         None => None,
+    };
+    // The baseline (checked before any data is read or model trained): on resume, its own
+    // resolved config and checkpoint when it has completed an epoch.
+    let baseline_dir = run_dir.join(BASELINE_DIR);
+    let baseline = match cfg.baseline_config(&req.repo_root)? {
+        None => None,
+        Some(fresh) => {
+            let has_ck = baseline_dir.join(CHECKPOINT_FILE).is_file();
+            if req.resume.is_none() && has_ck {
+                return Err(ExperimentError::Invalid(format!(
+                    "{} already holds a baseline run: pass --resume {} to continue it",
+                    baseline_dir.display(),
+                    run_dir.display()
+                )));
+            }
+            let (bcfg, bck) = if has_ck {
+                let c: TrainRadarConfig =
+                    crate::config::load_toml_or_default(Some(&baseline_dir.join(CONFIG_FILE)))?;
+                c.validate()?;
+                (c, Some(read_checkpoint(&baseline_dir)?))
+            } else {
+                (fresh, None)
+            };
+            std::fs::create_dir_all(&baseline_dir)
+                .map_err(|e| ExperimentError::io(&baseline_dir, e))?;
+            write_toml(&baseline_dir.join(CONFIG_FILE), &bcfg)?;
+            Some((bcfg, bck))
+        }
     };
     log::info!("train-radar: run folder {}", run_dir.display());
 
@@ -411,36 +521,32 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
         train_readings.len(),
         val_readings.len()
     );
-    let train_source = RadarImages::new(&train_readings, cfg);
-    let val_source = RadarImages::new(&val_readings, cfg);
+    let data = TrainData {
+        train_readings: &train_readings,
+        train_place: &train_place,
+        val_readings: &val_readings,
+        val_place: &val_place,
+    };
 
-    // Model.
-    let encoder = RadarEncoder::new(cfg, cfg.train.seed)?;
-    if resume.is_none() {
-        encoder.init_netvlad_from_data(&train_source, NETVLAD_INIT_IMAGES, cfg.train.seed)?;
-    }
     // Models of earlier runs evaluated beside this one (checked before training).
     let mut others = Vec::new();
     for dir in &req.with_runs {
         let (enc, other_cfg) = RadarEncoder::load_run(dir)?;
         others.push((dir.clone(), enc, other_cfg));
     }
-    let t0 = Instant::now();
-    let (outcome, epochs) = train_in_run(
-        &encoder,
-        TrainSet {
-            source: &train_source,
-            tuples: &train_place,
-        },
-        TrainSet {
-            source: &val_source,
-            tuples: &val_place,
-        },
-        &cfg.train,
-        &run_dir,
-        resume.as_ref(),
-    )?;
-    let seconds_train = t0.elapsed().as_secs_f64();
+    let main = train_model(cfg, &data, &run_dir, resume.as_ref())?;
+    let (encoder, outcome, epochs, seconds_train) =
+        (main.encoder, main.outcome, main.epochs, main.seconds);
+    let baseline = match &baseline {
+        None => None,
+        Some((bcfg, bck)) => {
+            log::info!(
+                "train-radar: VGG-16/NetVLAD baseline in {}",
+                baseline_dir.display()
+            );
+            Some((bcfg, train_model(bcfg, &data, &baseline_dir, bck.as_ref())?))
+        }
+    };
 
     // Evaluation.
     let t1 = Instant::now();
@@ -453,6 +559,16 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
         normalize: cfg.normalize,
         canonical_period: cfg.canonical_period(),
     }];
+    if let Some((bcfg, b)) = &baseline {
+        learned.push(Learned {
+            method: bcfg.network.method_name().to_string(),
+            kind: bcfg.network,
+            encoder: &b.encoder,
+            input: bcfg.input,
+            normalize: bcfg.normalize,
+            canonical_period: bcfg.canonical_period(),
+        });
+    }
     for (dir, enc, other) in &others {
         let mut method = other.network.method_name().to_string();
         if learned.iter().any(|l| l.method == method) {
@@ -492,11 +608,80 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
         seconds_data,
         seconds_train,
         seconds_eval,
+        baseline: baseline.as_ref().map(|(_, b)| BaselineReport {
+            run_dir: baseline_dir.clone(),
+            epochs: b.epochs,
+            final_train_loss: b.outcome.records.last().map(|r| r.train.loss),
+            seconds_train: b.seconds,
+        }),
         recall_at_1: recall_table(&sets),
         sets,
     };
     write_reports(&run_dir, &report, cfg)?;
     Ok(report)
+}
+
+/// The training and validation data shared by every model of a run.
+struct TrainData<'a> {
+    train_readings: &'a [Reading],
+    train_place: &'a PlaceTuples,
+    val_readings: &'a [Reading],
+    val_place: &'a PlaceTuples,
+}
+
+/// A model trained (or restored) by [`train_model`].
+struct TrainedModel {
+    encoder: RadarEncoder,
+    outcome: radarloc_metric::TrainOutcome,
+    epochs: usize,
+    seconds: f64,
+}
+
+/// The checkpoint of the run in `dir`, with metrics lines past it dropped.
+fn read_checkpoint(dir: &Path) -> Result<Checkpoint> {
+    let path = dir.join(CHECKPOINT_FILE);
+    let bytes = std::fs::read(&path).map_err(|e| ExperimentError::io(&path, e))?;
+    let ck = Checkpoint::from_bytes(&bytes)
+        .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))?;
+    truncate_metrics(&dir.join(METRICS_FILE), ck.epochs_done)?;
+    Ok(ck)
+}
+
+/// Builds the network of `cfg` (NetVLAD initialised from the training data unless
+/// resuming) and trains it into `dir` up to `cfg.train.epochs`, from `resume` if given.
+fn train_model(
+    cfg: &TrainRadarConfig,
+    data: &TrainData,
+    dir: &Path,
+    resume: Option<&Checkpoint>,
+) -> Result<TrainedModel> {
+    let train_source = RadarImages::new(data.train_readings, cfg);
+    let val_source = RadarImages::new(data.val_readings, cfg);
+    let encoder = RadarEncoder::new(cfg, cfg.train.seed)?;
+    if resume.is_none() {
+        encoder.init_netvlad_from_data(&train_source, NETVLAD_INIT_IMAGES, cfg.train.seed)?;
+    }
+    let t0 = Instant::now();
+    let (outcome, epochs) = train_in_run(
+        &encoder,
+        TrainSet {
+            source: &train_source,
+            tuples: data.train_place,
+        },
+        TrainSet {
+            source: &val_source,
+            tuples: data.val_place,
+        },
+        &cfg.train,
+        dir,
+        resume,
+    )?;
+    Ok(TrainedModel {
+        encoder,
+        outcome,
+        epochs,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
 }
 
 /// Generates / prepares the data; returns the data root and the dataset kinds present.
@@ -1222,6 +1407,12 @@ fn write_reports(dir: &Path, report: &TrainRadarReport, cfg: &TrainRadarConfig) 
         report.seconds_train,
         report.seconds_eval
     ));
+    if let Some(b) = &report.baseline {
+        md.push_str(&format!(
+            "VGG-16/NetVLAD baseline (`{}/`): {} epochs; training {:.0} s.\n\n",
+            BASELINE_DIR, b.epochs, b.seconds_train
+        ));
+    }
     if !report.sets.is_empty() {
         md.push_str("## Recall@1 (Table 2 layout)\n\n");
         md.push_str(&table2_markdown(&report.sets)?);
@@ -1260,6 +1451,94 @@ mod tests {
             c.validate().unwrap();
             assert_eq!(c.network, network, "{file}");
         }
+    }
+
+    #[test]
+    fn shipped_radarloc_configs_train_the_vgg_baseline_on_their_data() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        for (file, baseline, width) in [
+            (
+                "radarloc-synthetic.toml",
+                "vgg16-netvlad-synthetic.toml",
+                192,
+            ),
+            ("radarloc.toml", "vgg16-netvlad.toml", 384),
+        ] {
+            let mut c: TrainRadarConfig =
+                crate::config::load_toml_or_default(Some(&root.join("configs").join(file)))
+                    .unwrap();
+            assert_eq!(
+                c.baseline.vgg16_netvlad.as_deref(),
+                Some(Path::new("configs").join(baseline).as_path()),
+                "{file}"
+            );
+            c.train.seed = 7;
+            c.max_train_readings = 123;
+            let b = c.baseline_config(&root).unwrap().unwrap();
+            assert_eq!(b.network, RadarModelKind::Vgg16Netvlad, "{file}");
+            assert_eq!(b.input.width, width, "{file}");
+            // The run's data, evaluation and seed; the baseline's own network and trainer.
+            assert_eq!((b.train.seed, b.max_train_readings), (7, 123), "{file}");
+            assert_eq!(
+                (&b.prepare, &b.eval, &b.synthetic),
+                (&c.prepare, &c.eval, &c.synthetic)
+            );
+            assert_eq!(b.baseline, BaselineConfig::default());
+        }
+        // Built-in default: no baseline.
+        assert!(TrainRadarConfig::default()
+            .baseline_config(&root)
+            .unwrap()
+            .is_none());
+    }
+
+    #[test]
+    fn bad_baseline_configs_are_clear_errors() {
+        let tmp = tempfile::tempdir().unwrap();
+        let with = |file: &str| TrainRadarConfig {
+            baseline: BaselineConfig {
+                vgg16_netvlad: Some(PathBuf::from(file)),
+            },
+            ..TrainRadarConfig::default()
+        };
+        // Missing file: named.
+        let e = with("nowhere.toml")
+            .baseline_config(tmp.path())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nowhere.toml"), "{e}");
+        // A RadarLoc config as the baseline.
+        std::fs::write(tmp.path().join("rl.toml"), "network = \"radarloc\"\n").unwrap();
+        let e = with("rl.toml")
+            .baseline_config(tmp.path())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("rl.toml") && e.contains("expected vgg16-netvlad"),
+            "{e}"
+        );
+        // An invalid baseline input size, named with the file.
+        std::fs::write(
+            tmp.path().join("small.toml"),
+            "network = \"vgg16-netvlad\"\n[input]\nwidth = 8\nheight = 8\n",
+        )
+        .unwrap();
+        let e = with("small.toml")
+            .baseline_config(tmp.path())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("small.toml") && e.contains("[input]"), "{e}");
+        // A baseline beside a VGG run.
+        let c = TrainRadarConfig {
+            network: RadarModelKind::Vgg16Netvlad,
+            ..with("x.toml")
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("[baseline]"), "{e}");
+        // Parsing: unknown keys in [baseline] are refused.
+        let r: std::result::Result<TrainRadarConfig, _> =
+            toml::from_str("[baseline]\nvgg = \"a.toml\"\n");
+        assert!(r.is_err());
     }
 
     #[test]

@@ -267,6 +267,123 @@ fn train_radar_runs_end_to_end_and_resumes() {
     assert!(err.contains("nowhere"), "{err}");
 }
 
+/// `[baseline] vgg16_netvlad`: one run trains RadarLoc and the VGG-16/NetVLAD baseline on
+/// the same data and writes both rows in every table; a resume to more RadarLoc epochs
+/// does not retrain the finished baseline.
+#[test]
+fn train_radar_trains_the_vgg_baseline_beside_radarloc_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let synth = SynthConfig {
+        presets: vec![Preset::Sejong],
+        scale: Scale::Tiny,
+        sensors: Sensors::parse("radar").unwrap(),
+        ..SynthConfig::default()
+    };
+    ensure_synthetic(&synth, &data).unwrap();
+    // The baseline's file: a tiny VGG with its own data settings, which the run replaces.
+    let vgg_file = tmp.path().join("vgg.toml");
+    std::fs::write(
+        &vgg_file,
+        "network = \"vgg16-netvlad\"\nmax_train_readings = 3\n\
+         [vgg]\nchannels = [4, 8, 8, 16, 16]\nclusters = 8\noutput_dim = 16\n\
+         [input]\nwidth = 48\nheight = 16\n[train]\nepochs = 1\nseed = 99\n\
+         [train.sampler]\nbatch_size = 8\nbatch_size_limit = 8\n",
+    )
+    .unwrap();
+    let mut cfg = tiny_config();
+    cfg.train.epochs = 1;
+    cfg.baseline.vgg16_netvlad = Some(vgg_file.clone());
+    let run_dir = tmp.path().join("run");
+    let req = TrainRadarRequest {
+        config: cfg.clone(),
+        data_root: Some(data.clone()),
+        repo_root: tmp.path().to_path_buf(),
+        run_dir: Some(run_dir.clone()),
+        resume: None,
+        with_runs: Vec::new(),
+    };
+    let report = run(&req).unwrap();
+    let bdir = run_dir.join("vgg16-netvlad");
+    for f in [
+        "config.toml",
+        "metrics.jsonl",
+        "checkpoint.safetensors",
+        "weights.safetensors",
+    ] {
+        assert!(bdir.join(f).is_file(), "baseline {f} missing");
+    }
+    let b = report.baseline.as_ref().unwrap();
+    assert_eq!((b.epochs, report.epochs), (1, 1));
+    assert!(b.final_train_loss.unwrap().is_finite());
+    // The baseline was trained on the run's data and seed, not its file's.
+    let bcfg: TrainRadarConfig = load_toml_or_default(Some(&bdir.join("config.toml"))).unwrap();
+    assert_eq!(bcfg.network, RadarModelKind::Vgg16Netvlad);
+    assert_eq!(
+        (bcfg.max_train_readings, bcfg.train.seed),
+        (0, cfg.train.seed)
+    );
+    assert_eq!(bcfg.input.width, 48);
+    let brecs = lines(&bdir.join("metrics.jsonl"));
+    assert_eq!(brecs.len(), 1);
+    assert_eq!(
+        brecs[0].train.elements,
+        lines(&run_dir.join("metrics.jsonl"))[0].train.elements,
+        "both models see the same training readings"
+    );
+    let rows = |r: &radarloc_experiments::train_radar::TrainRadarReport, m: &str| {
+        r.sets
+            .iter()
+            .flat_map(|s| s.methods.iter().filter(move |x| x.method == m))
+            .map(|x| x.result.clone())
+            .collect::<Vec<_>>()
+    };
+    for s in &report.sets {
+        let names: Vec<&str> = s.methods.iter().map(|m| m.method.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "Ring key",
+                "ScanContext",
+                "Ring key",
+                "ScanContext",
+                "VGG-16/NetVLAD",
+                "VGG-16/NetVLAD",
+                "RadarLoc",
+                "RadarLoc"
+            ],
+            "{}",
+            s.set
+        );
+    }
+    let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("| VGG-16/NetVLAD |") && md.contains("| RadarLoc |"),
+        "{md}"
+    );
+
+    // Resume with one more RadarLoc epoch: the baseline is restored, not retrained.
+    let mut cfg2 = cfg.clone();
+    cfg2.train.epochs = 2;
+    let resumed = run(&TrainRadarRequest {
+        config: cfg2,
+        resume: Some(run_dir.clone()),
+        run_dir: None,
+        ..req.clone()
+    })
+    .unwrap();
+    assert_eq!(resumed.epochs, 2);
+    let b2 = resumed.baseline.as_ref().unwrap();
+    assert_eq!(b2.epochs, 1);
+    assert_eq!(b2.final_train_loss, None, "the baseline was retrained");
+    assert_eq!(lines(&bdir.join("metrics.jsonl")), brecs);
+    assert_eq!(
+        rows(&resumed, "VGG-16/NetVLAD"),
+        rows(&report, "VGG-16/NetVLAD")
+    );
+    assert_eq!(lines(&run_dir.join("metrics.jsonl")).len(), 2);
+}
+
 #[test]
 fn model_kind_names_round_trip() {
     for k in RadarModelKind::ALL {

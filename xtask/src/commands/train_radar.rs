@@ -1,5 +1,6 @@
-//! `cargo xtask train-radar`: the paper's main experiment (train RadarLoc, evaluate it
-//! beside Ring key and ScanContext on every evaluation set, with and without rotation).
+//! `cargo xtask train-radar`: the paper's main experiment (train RadarLoc and, with the
+//! config's `[baseline]`, the VGG-16/NetVLAD baseline; evaluate them beside Ring key and
+//! ScanContext on every evaluation set, with and without rotation).
 
 use std::path::{Path, PathBuf};
 
@@ -24,17 +25,22 @@ pub struct Args {
     /// `small` default is generated into data/synthetic-small when absent.
     #[arg(long)]
     data_root: Option<PathBuf>,
-    /// Number of training epochs (overrides the config; with --resume, the new total).
+    /// Number of RadarLoc's training epochs (overrides the config; with --resume, the new
+    /// total). The baseline keeps its own config's epochs.
     #[arg(long)]
     epochs: Option<usize>,
     /// Resume the run in this folder (its config.toml is used).
     #[arg(long)]
     resume: Option<PathBuf>,
-    /// Network to train: `radarloc` or `vgg16-netvlad` (the VGG-16/NetVLAD baseline;
-    /// default config on the synthetic data: configs/vgg16-netvlad-synthetic.toml).
-    /// Overrides the config's `network`.
+    /// Network to train: `radarloc` or `vgg16-netvlad` (the VGG-16/NetVLAD baseline
+    /// alone; default config on the synthetic data: configs/vgg16-netvlad-synthetic.toml).
+    /// Overrides the config's `network`; `vgg16-netvlad` also drops its `[baseline]`.
     #[arg(long, value_name = "MODEL")]
     model: Option<String>,
+    /// Do not train the config's `[baseline]` model (the synthetic default trains the
+    /// VGG-16/NetVLAD baseline after RadarLoc, configs/vgg16-netvlad-synthetic.toml).
+    #[arg(long)]
+    no_baseline: bool,
     /// Also evaluate the trained model of an earlier run folder (its config.toml and
     /// weights.safetensors) on the same sets and rotations, as extra rows of every table;
     /// repeatable. E.g. train the baseline first
@@ -87,6 +93,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
         config.network = m;
+        if m == RadarModelKind::Vgg16Netvlad {
+            config.baseline.vgg16_netvlad = None;
+        }
+    }
+    if args.no_baseline {
+        config.baseline.vgg16_netvlad = None;
     }
     if let Some(e) = args.epochs {
         config.train.epochs = e;
@@ -130,5 +142,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.seconds_train,
         report.seconds_eval
     );
+    if let Some(b) = &report.baseline {
+        println!(
+            "VGG-16/NetVLAD baseline {} ({} epochs, training {:.0} s)",
+            b.run_dir.display(),
+            b.epochs,
+            b.seconds_train
+        );
+    }
     Ok(())
 }
