@@ -7,7 +7,9 @@
 //! prints medians, GFLOP/s from our kernel-map pair counts, and the ratio to spconv's figures
 //! read from `../shared/peers/spconv-cpu.md` (ratio < 1 = faster than spconv).
 //! `SPARSE_BENCH_SUMMARY_ONLY=1` skips criterion; `SPARSE_BENCH_ROUNDS` sets the rounds;
-//! `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases.
+//! `SPARSE_BENCH_CHAIN=1` adds the training trunk with conv and batch norm as separate
+//! autograd nodes (the fused node's baseline); `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases; `SPARSE_BENCH_MIN=1` prints the
+//! minimum of the rounds instead of the median (less sensitive to other processes' load).
 
 mod trunk;
 
@@ -221,6 +223,9 @@ fn cases() -> Result<Vec<Case>> {
         // the trunk, maps rebuilt on every call (a fresh coordinate set per call)
         let vm = VarMap::new();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let mut chain = trunk::Trunk::new(&vb)?;
+        chain.set_fused(false);
+        let chain = Arc::new(chain);
         let net = Arc::new(trunk::Trunk::new(&vb)?);
         let n = coords.len();
         let ones = Tensor::ones((n, 1), DType::F32, &Device::Cpu)?;
@@ -232,6 +237,7 @@ fn cases() -> Result<Vec<Case>> {
         )?;
         let f: f64 = stats.iter().map(|s| s.flops() as f64).sum();
         let gd = Tensor::from_vec(randn(b * 256, 4), (b, 256), &Device::Cpu)?;
+        let gd_chain = gd.clone();
         let coords = Arc::new(coords);
         let (nc, cc, oc) = (net.clone(), coords.clone(), ones.clone());
         v.push(Case {
@@ -256,6 +262,21 @@ fn cases() -> Result<Vec<Case>> {
                 Ok(())
             }),
         });
+        if std::env::var_os("SPARSE_BENCH_CHAIN").is_some() {
+            // the same trunk with every conv + batch norm as two autograd nodes
+            let (nc, cc, oc, gd) = (chain.clone(), coords.clone(), ones.clone(), gd_chain);
+            v.push(Case {
+                key: format!("{b} trunk train"),
+                label: format!("b{b} trunk training, conv/BN unfused"),
+                flops: 3.0 * f,
+                run: Box::new(move || {
+                    let x = SparseTensor::new(CoordinateSet::new(cc.to_vec(), b)?, oc.clone())?;
+                    let d = nc.forward(&x, true, None)?;
+                    black_box(d.apply_op1(GradSeed { g: gd.clone() })?.backward()?);
+                    Ok(())
+                }),
+            });
+        }
         // keep the VarMap alive with the net
         std::mem::forget(vm);
     }
@@ -353,14 +374,23 @@ fn main() -> Result<()> {
     }
     let spconv = spconv_figures()?;
     let threads = rayon::current_num_threads();
+    let use_min = std::env::var_os("SPARSE_BENCH_MIN").is_some();
+    let stat_name = if use_min { "minima" } else { "medians" };
     println!(
-        "\nsummary: medians of {rounds} interleaved rounds, {threads} rayon thread(s); wall = elapsed, cpu = CPU time of all threads; \
+        "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s); wall = elapsed, cpu = CPU time of all threads; \
          ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
     );
     println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) |");
     println!("|---|---:|---:|---:|---:|---:|---:|---:|");
     for ((case, t), c) in cases.iter().zip(times).zip(cpu) {
-        let (m, mc) = (median(t), median(c));
+        let stat = |v: Vec<f64>| {
+            if use_min {
+                v.into_iter().fold(f64::INFINITY, f64::min)
+            } else {
+                median(v)
+            }
+        };
+        let (m, mc) = (stat(t), stat(c));
         let gf = if case.flops > 0.0 {
             format!("{:.1}", case.flops / m / 1e6)
         } else {

@@ -60,6 +60,40 @@ impl Conv {
         stats: &mut Option<&mut Vec<ConvStat>>,
     ) -> Result<SparseTensor> {
         let y = self.conv.forward(x)?;
+        self.record(x, &y, stats)?;
+        Ok(y)
+    }
+    /// The conv followed by `bn` (and ReLU): one fused node, or (`fused = false`) the conv
+    /// node then the batch-norm node.
+    fn forward_bn(
+        &self,
+        x: &SparseTensor,
+        bn: &SparseBatchNorm,
+        (train, relu, fused): (bool, bool, bool),
+        stats: &mut Option<&mut Vec<ConvStat>>,
+    ) -> Result<SparseTensor> {
+        if !fused {
+            let z = self.forward(x, stats)?;
+            return Ok(if relu {
+                bn.forward_relu_t(&z, train)?
+            } else {
+                bn.forward_t(&z, train)?
+            });
+        }
+        let y = if relu {
+            self.conv.forward_bn_relu_t(x, bn, train)?
+        } else {
+            self.conv.forward_bn_t(x, bn, train)?
+        };
+        self.record(x, &y, stats)?;
+        Ok(y)
+    }
+    fn record(
+        &self,
+        x: &SparseTensor,
+        y: &SparseTensor,
+        stats: &mut Option<&mut Vec<ConvStat>>,
+    ) -> Result<()> {
         if let Some(st) = stats.as_deref_mut() {
             let map = x.coords().kernel_map(y.coords(), self.k, self.s)?;
             st.push(ConvStat {
@@ -71,7 +105,7 @@ impl Conv {
                 n_out: y.len(),
             });
         }
-        Ok(y)
+        Ok(())
     }
 }
 
@@ -91,6 +125,7 @@ pub struct Trunk {
     tconvs: Vec<SparseConvTranspose3d>,
     tstats: Vec<(String, usize)>,
     p: Tensor,
+    fused: bool,
 }
 
 const PLANES: [usize; 7] = [32, 64, 64, 128, 128, 128, 128];
@@ -161,7 +196,14 @@ impl Trunk {
             tconvs,
             tstats,
             p,
+            fused: true,
         })
+    }
+
+    /// Conv + batch norm as fused nodes (the default) or as two nodes each (for comparison).
+    #[allow(dead_code)]
+    pub fn set_fused(&mut self, fused: bool) {
+        self.fused = fused;
     }
 
     /// Descriptor `(B, 256)`; `stats` collects every conv's pair count.
@@ -172,17 +214,17 @@ impl Trunk {
         mut stats: Option<&mut Vec<ConvStat>>,
     ) -> Result<Tensor> {
         let st = &mut stats;
-        let mut x = self
-            .bn0
-            .forward_relu_t(&self.conv0.forward(x, st)?, train)?;
+        // every conv + batch norm (+ ReLU) pair is one fused autograd node
+        let (r, nr) = ((train, true, self.fused), (train, false, self.fused));
+        let mut x = self.conv0.forward_bn(x, &self.bn0, r, st)?;
         let l = PLANES.len();
         let mut fmaps = Vec::new();
         for (ndx, (conv, bn, blk)) in self.convs.iter().enumerate() {
-            x = bn.forward_relu_t(&conv.forward(&x, st)?, train)?;
-            let out = blk.bn1.forward_relu_t(&blk.conv1.forward(&x, st)?, train)?;
-            let out = blk.bn2.forward_t(&blk.conv2.forward(&out, st)?, train)?;
+            x = conv.forward_bn(&x, bn, r, st)?;
+            let out = blk.conv1.forward_bn(&x, &blk.bn1, r, st)?;
+            let out = blk.conv2.forward_bn(&out, &blk.bn2, nr, st)?;
             let idt = match &blk.down {
-                Some((c, b)) => b.forward_t(&c.forward(&x, st)?, train)?,
+                Some((c, b)) => c.forward_bn(&x, b, nr, st)?,
                 None => x.clone(),
             };
             x = out.add_relu(&idt)?;

@@ -76,6 +76,134 @@ pub(crate) fn channel_stats(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
     (mean, var)
 }
 
+/// `relu?(γ · (x − mean) / sqrt(var + eps) + β)` over an `(N, C)` matrix.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn bn_forward(
+    x: &[f32],
+    c: usize,
+    mean: &[f32],
+    var: &[f32],
+    eps: f32,
+    g: &[f32],
+    b: &[f32],
+    relu: bool,
+) -> Vec<f32> {
+    let scale: Vec<f32> = var
+        .iter()
+        .zip(g)
+        .map(|(v, g)| (1.0 / (v + eps).sqrt()) * g)
+        .collect();
+    let shift: Vec<f32> = (0..c).map(|j| b[j] - mean[j] * scale[j]).collect();
+    let mut y = vec![0f32; x.len()];
+    y.par_chunks_mut(ROWS * c.max(1))
+        .zip(x.par_chunks(ROWS * c.max(1)))
+        .for_each(|(yc, xc)| {
+            // zipped iterators (no bounds checks) so the channel loop vectorises
+            for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+                let it = yr.iter_mut().zip(xr).zip(scale.iter().zip(&shift));
+                if relu {
+                    it.for_each(|((y, &x), (&a, &b))| *y = (x * a + b).max(0.0));
+                } else {
+                    it.for_each(|((y, &x), (&a, &b))| *y = x * a + b);
+                }
+            }
+        });
+    y
+}
+
+/// Backward of [`bn_forward`] given its input `x`, output `y` and the output gradient `dy`:
+/// writes `dx` (`N × C`) and returns `(dγ, dβ)`. `inv = 1 / sqrt(var + eps)`; in training
+/// the gradient flows through the batch statistics too.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn bn_backward(
+    x: &[f32],
+    y: &[f32],
+    dy: &[f32],
+    c: usize,
+    mean: &[f32],
+    inv: &[f32],
+    gamma: &[f32],
+    train: bool,
+    relu: bool,
+    dx: &mut [f32],
+) -> (Vec<f32>, Vec<f32>) {
+    let n = x.len().checked_div(c).unwrap_or(0);
+    let masked = |yv: f32, g: f32| if relu && yv <= 0.0 { 0.0 } else { g };
+    // Σ g and Σ g · x̂ per channel
+    let (sg, sgx) = x
+        .par_chunks(ROWS * c.max(1))
+        .zip(y.par_chunks(ROWS * c.max(1)))
+        .zip(dy.par_chunks(ROWS * c.max(1)))
+        .map(|((xc, yc), gc)| {
+            let (mut a, mut b) = (vec![0f32; c], vec![0f32; c]);
+            for ((xr, yr), gr) in xc
+                .chunks_exact(c)
+                .zip(yc.chunks_exact(c))
+                .zip(gc.chunks_exact(c))
+            {
+                for ((((a, b), (&xv, &yv)), &gv), (&m, &iv)) in a
+                    .iter_mut()
+                    .zip(b.iter_mut())
+                    .zip(xr.iter().zip(yr))
+                    .zip(gr)
+                    .zip(mean.iter().zip(inv))
+                {
+                    let g = masked(yv, gv);
+                    *a += g;
+                    *b += g * ((xv - m) * iv);
+                }
+            }
+            (widen(a), widen(b))
+        })
+        .reduce(
+            || (vec![0f64; c], vec![0f64; c]),
+            |(mut a, mut b), (c2, d)| {
+                a.iter_mut().zip(&c2).for_each(|(x, y)| *x += y);
+                b.iter_mut().zip(&d).for_each(|(x, y)| *x += y);
+                (a, b)
+            },
+        );
+    let nf = n.max(1) as f32;
+    let (sgf, sgxf): (Vec<f32>, Vec<f32>) = (
+        sg.iter().map(|&v| v as f32).collect(),
+        sgx.iter().map(|&v| v as f32).collect(),
+    );
+    let k: Vec<f32> = (0..c).map(|j| gamma[j] * inv[j]).collect();
+    let sg_n: Vec<f32> = sgf.iter().map(|v| v / nf).collect();
+    let sgx_n: Vec<f32> = sgxf.iter().map(|v| v / nf).collect();
+    dx.par_chunks_mut(ROWS * c.max(1))
+        .zip(x.par_chunks(ROWS * c.max(1)))
+        .zip(y.par_chunks(ROWS * c.max(1)))
+        .zip(dy.par_chunks(ROWS * c.max(1)))
+        .for_each(|(((oc, xc), yc), gc)| {
+            for (((or, xr), yr), gr) in oc
+                .chunks_exact_mut(c)
+                .zip(xc.chunks_exact(c))
+                .zip(yc.chunks_exact(c))
+                .zip(gc.chunks_exact(c))
+            {
+                if train {
+                    for (((((o, &xv), &yv), &gv), (&m, &iv)), (&kj, (&a, &b))) in or
+                        .iter_mut()
+                        .zip(xr)
+                        .zip(yr)
+                        .zip(gr)
+                        .zip(mean.iter().zip(inv))
+                        .zip(k.iter().zip(sg_n.iter().zip(&sgx_n)))
+                    {
+                        let xh = (xv - m) * iv;
+                        *o = kj * (masked(yv, gv) - a - xh * b);
+                    }
+                } else {
+                    for (((o, &yv), &gv), &kj) in or.iter_mut().zip(yr).zip(gr).zip(&k) {
+                        *o = kj * masked(yv, gv);
+                    }
+                }
+            }
+        });
+    (sgxf, sgf)
+}
+
 /// `y = relu?(γ · (x − mean) / sqrt(var + eps) + β)`; `mean` / `var` are the batch statistics
 /// (training: gradients flow through them) or the running ones (eval).
 pub(crate) struct BatchNormOp {
@@ -123,24 +251,7 @@ impl CustomOp3 for BatchNormOp {
                 b.len()
             )
         }
-        let inv = self.inv_std();
-        let scale: Vec<f32> = inv.iter().zip(g).map(|(i, g)| i * g).collect();
-        let shift: Vec<f32> = (0..c).map(|j| b[j] - self.mean[j] * scale[j]).collect();
-        let mut y = vec![0f32; n * c];
-        let relu = self.relu;
-        y.par_chunks_mut(ROWS * c.max(1))
-            .zip(x.par_chunks(ROWS * c.max(1)))
-            .for_each(|(yc, xc)| {
-                // zipped iterators (no bounds checks) so the channel loop vectorises
-                for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
-                    let it = yr.iter_mut().zip(xr).zip(scale.iter().zip(&shift));
-                    if relu {
-                        it.for_each(|((y, &x), (&a, &b))| *y = (x * a + b).max(0.0));
-                    } else {
-                        it.for_each(|((y, &x), (&a, &b))| *y = x * a + b);
-                    }
-                }
-            });
+        let y = bn_forward(x, c, &self.mean, &self.var, self.eps, g, b, self.relu);
         Ok((CpuStorage::F32(y), Shape::from((n, c))))
     }
 
@@ -201,86 +312,21 @@ impl CustomOp3 for BatchNormBwd {
         if y.len() != n * c || dy.len() != n * c {
             bail!("{}: operand sizes differ", self.name())
         }
-        let relu = self.relu;
-        let (mean, inv) = (&self.mean, &self.inv);
-        let masked = |yv: f32, g: f32| if relu && yv <= 0.0 { 0.0 } else { g };
-        // Σ g and Σ g · x̂ per channel
-        let (sg, sgx) = x
-            .par_chunks(ROWS * c.max(1))
-            .zip(y.par_chunks(ROWS * c.max(1)))
-            .zip(dy.par_chunks(ROWS * c.max(1)))
-            .map(|((xc, yc), gc)| {
-                let (mut a, mut b) = (vec![0f32; c], vec![0f32; c]);
-                for ((xr, yr), gr) in xc
-                    .chunks_exact(c)
-                    .zip(yc.chunks_exact(c))
-                    .zip(gc.chunks_exact(c))
-                {
-                    for ((((a, b), (&xv, &yv)), &gv), (&m, &iv)) in a
-                        .iter_mut()
-                        .zip(b.iter_mut())
-                        .zip(xr.iter().zip(yr))
-                        .zip(gr)
-                        .zip(mean.iter().zip(inv))
-                    {
-                        let g = masked(yv, gv);
-                        *a += g;
-                        *b += g * ((xv - m) * iv);
-                    }
-                }
-                (widen(a), widen(b))
-            })
-            .reduce(
-                || (vec![0f64; c], vec![0f64; c]),
-                |(mut a, mut b), (c2, d)| {
-                    a.iter_mut().zip(&c2).for_each(|(x, y)| *x += y);
-                    b.iter_mut().zip(&d).for_each(|(x, y)| *x += y);
-                    (a, b)
-                },
-            );
         let mut out = vec![0f32; (n + 2) * c];
-        let nf = n.max(1) as f32;
-        let (sgf, sgxf): (Vec<f32>, Vec<f32>) = (
-            sg.iter().map(|&v| v as f32).collect(),
-            sgx.iter().map(|&v| v as f32).collect(),
+        let (dgamma, dbeta) = bn_backward(
+            x,
+            y,
+            dy,
+            c,
+            &self.mean,
+            &self.inv,
+            &self.gamma,
+            self.train,
+            self.relu,
+            &mut out[..n * c],
         );
-        let k: Vec<f32> = (0..c).map(|j| self.gamma[j] * inv[j]).collect();
-        let sg_n: Vec<f32> = sgf.iter().map(|v| v / nf).collect();
-        let sgx_n: Vec<f32> = sgxf.iter().map(|v| v / nf).collect();
-        let train = self.train;
-        out[..n * c]
-            .par_chunks_mut(ROWS * c.max(1))
-            .zip(x.par_chunks(ROWS * c.max(1)))
-            .zip(y.par_chunks(ROWS * c.max(1)))
-            .zip(dy.par_chunks(ROWS * c.max(1)))
-            .for_each(|(((oc, xc), yc), gc)| {
-                for (((or, xr), yr), gr) in oc
-                    .chunks_exact_mut(c)
-                    .zip(xc.chunks_exact(c))
-                    .zip(yc.chunks_exact(c))
-                    .zip(gc.chunks_exact(c))
-                {
-                    if train {
-                        for (((((o, &xv), &yv), &gv), (&m, &iv)), (&kj, (&a, &b))) in or
-                            .iter_mut()
-                            .zip(xr)
-                            .zip(yr)
-                            .zip(gr)
-                            .zip(mean.iter().zip(inv))
-                            .zip(k.iter().zip(sg_n.iter().zip(&sgx_n)))
-                        {
-                            let xh = (xv - m) * iv;
-                            *o = kj * (masked(yv, gv) - a - xh * b);
-                        }
-                    } else {
-                        for (((o, &yv), &gv), &kj) in or.iter_mut().zip(yr).zip(gr).zip(&k) {
-                            *o = kj * masked(yv, gv);
-                        }
-                    }
-                }
-            });
-        out[n * c..(n + 1) * c].copy_from_slice(&sgxf);
-        out[(n + 1) * c..].copy_from_slice(&sgf);
+        out[n * c..(n + 1) * c].copy_from_slice(&dgamma);
+        out[(n + 1) * c..].copy_from_slice(&dbeta);
         Ok((CpuStorage::F32(out), Shape::from((n + 2, c))))
     }
 }

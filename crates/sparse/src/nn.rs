@@ -4,7 +4,7 @@
 use crate::coords::CoordinateSet;
 use crate::eltwise::{channel_stats, with_f32, BatchNormOp};
 use crate::error::{Result, SparseError};
-use crate::ops::{sparse_conv, sparse_conv_transpose};
+use crate::ops::{sparse_conv, sparse_conv_detached, sparse_conv_transpose, ConvBnOp};
 use crate::tensor::SparseTensor;
 use candle_core::Var;
 use candle_core::{bail, CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
@@ -154,6 +154,80 @@ impl SparseConv3d {
         let y = sparse_conv(x.feats(), &self.weight, &map)?;
         SparseTensor::new(out_coords, add_bias(y, &self.bias)?)
     }
+
+    /// `bn.forward_t(&self.forward(x)?, train)` as one autograd node (same values and
+    /// gradients; the conv output gets no gradient tensor of its own in the graph). A conv with
+    /// a bias, or a batch norm that would pass its input through (no channels, or empty in
+    /// eval mode), takes the unfused path.
+    pub fn forward_bn_t(
+        &self,
+        x: &SparseTensor,
+        bn: &SparseBatchNorm,
+        train: bool,
+    ) -> Result<SparseTensor> {
+        self.forward_bn(x, bn, train, false)
+    }
+
+    /// [`SparseConv3d::forward_bn_t`] followed by ReLU, in the same node.
+    pub fn forward_bn_relu_t(
+        &self,
+        x: &SparseTensor,
+        bn: &SparseBatchNorm,
+        train: bool,
+    ) -> Result<SparseTensor> {
+        self.forward_bn(x, bn, train, true)
+    }
+
+    fn forward_bn(
+        &self,
+        x: &SparseTensor,
+        bn: &SparseBatchNorm,
+        train: bool,
+        relu: bool,
+    ) -> Result<SparseTensor> {
+        let (cin, cout) = (self.weight.dim(1)?, self.weight.dim(2)?);
+        let passes_through = cout == 0 || (x.is_empty() && !train);
+        if self.bias.is_some() || passes_through || !x.feats().device().is_cpu() {
+            return bn.apply(&self.forward(x)?, train, relu);
+        }
+        if x.channels() != cin {
+            return Err(SparseError::Shape {
+                op: "SparseConv3d::forward_bn_t",
+                what: "input features",
+                got: x.feats().dims().to_vec(),
+                expected: format!("(N, {cin})"),
+            });
+        }
+        let out_coords = x.coords().downsample(self.stride)?;
+        let map = x
+            .coords()
+            .kernel_map(&out_coords, self.kernel, self.stride)?;
+        if bn.weight.dim(0)? != cout {
+            return Err(SparseError::Shape {
+                op: "SparseConv3d::forward_bn_t",
+                what: "batch-norm parameters",
+                got: bn.weight.dims().to_vec(),
+                expected: format!("({cout})"),
+            });
+        }
+        let z = sparse_conv_detached(x.feats(), &self.weight, &map)?;
+        let (mean, var) = bn.statistics(&z, train)?;
+        let gb = Tensor::stack(&[&bn.weight, &bn.bias], 0)?;
+        let op = ConvBnOp {
+            map,
+            z,
+            mean,
+            var,
+            eps: bn.eps,
+            train,
+            relu,
+        };
+        let y = x
+            .feats()
+            .contiguous()?
+            .apply_op3(&self.weight.contiguous()?, &gb, op)?;
+        SparseTensor::new(out_coords, y)
+    }
 }
 
 /// Transposed sparse convolution back onto a known finer coordinate set
@@ -265,7 +339,47 @@ impl SparseBatchNorm {
         self.apply(x, train, true)
     }
 
-    fn apply(&self, x: &SparseTensor, train: bool, relu: bool) -> Result<SparseTensor> {
+    /// The statistics to normalise the `(N, C)` matrix `z` with: the batch mean and biased
+    /// variance in training (updating the running ones, PyTorch's momentum rule with the
+    /// unbiased variance), the running ones in eval mode.
+    fn statistics(&self, z: &Tensor, train: bool) -> Result<(Vec<f32>, Vec<f32>)> {
+        let c = self.weight.dim(0)?;
+        if train && z.dim(0)? < 2 {
+            return Err(SparseError::TooFewVoxels {
+                op: "SparseBatchNorm (train)",
+                needed: 2,
+                got: z.dim(0)?,
+            });
+        }
+        Ok(if train {
+            let (mean, var) = with_f32(z, |d| channel_stats(d, c))?;
+            let n = z.dim(0)? as f32;
+            let m = self.momentum;
+            let rm = self.running_mean.as_tensor().to_vec1::<f32>()?;
+            let rv = self.running_var.as_tensor().to_vec1::<f32>()?;
+            let rm: Vec<f32> = rm
+                .iter()
+                .zip(&mean)
+                .map(|(r, b)| (1.0 - m) * r + m * b)
+                .collect();
+            let rv: Vec<f32> = rv
+                .iter()
+                .zip(&var)
+                .map(|(r, b)| (1.0 - m) * r + m * b * n / (n - 1.0))
+                .collect();
+            let dev = z.device();
+            self.running_mean.set(&Tensor::from_vec(rm, c, dev)?)?;
+            self.running_var.set(&Tensor::from_vec(rv, c, dev)?)?;
+            (mean, var)
+        } else {
+            (
+                self.running_mean.as_tensor().to_vec1::<f32>()?,
+                self.running_var.as_tensor().to_vec1::<f32>()?,
+            )
+        })
+    }
+
+    pub(crate) fn apply(&self, x: &SparseTensor, train: bool, relu: bool) -> Result<SparseTensor> {
         let c = self.weight.dim(0)?;
         if x.channels() != c {
             return Err(SparseError::Shape {
@@ -285,32 +399,7 @@ impl SparseBatchNorm {
                 got: x.len(),
             });
         }
-        let (mean, var) = if train {
-            let (mean, var) = with_f32(x.feats(), |d| channel_stats(d, c))?;
-            let n = x.len() as f32;
-            let m = self.momentum;
-            let rm = self.running_mean.as_tensor().to_vec1::<f32>()?;
-            let rv = self.running_var.as_tensor().to_vec1::<f32>()?;
-            let rm: Vec<f32> = rm
-                .iter()
-                .zip(&mean)
-                .map(|(r, b)| (1.0 - m) * r + m * b)
-                .collect();
-            let rv: Vec<f32> = rv
-                .iter()
-                .zip(&var)
-                .map(|(r, b)| (1.0 - m) * r + m * b * n / (n - 1.0))
-                .collect();
-            let dev = x.feats().device();
-            self.running_mean.set(&Tensor::from_vec(rm, c, dev)?)?;
-            self.running_var.set(&Tensor::from_vec(rv, c, dev)?)?;
-            (mean, var)
-        } else {
-            (
-                self.running_mean.as_tensor().to_vec1::<f32>()?,
-                self.running_var.as_tensor().to_vec1::<f32>()?,
-            )
-        };
+        let (mean, var) = self.statistics(x.feats(), train)?;
         let op = BatchNormOp {
             mean,
             var,

@@ -1,9 +1,10 @@
 //! The sparse convolution as candle custom ops: forward, input gradient and weight gradient,
 //! all carrying the same `Arc<KernelMap>`.
 
+use crate::eltwise::{bn_backward, bn_forward, with_f32};
 use crate::kernel::{conv_rules, conv_weight_grad};
 use crate::kmap::{KernelMap, RuleBook};
-use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use std::sync::Arc;
 
 /// Which way a kernel map is applied.
@@ -217,4 +218,135 @@ pub fn sparse_conv_transpose(
             dir: Dir::Transposed,
         },
     )
+}
+
+/// The conv of `feats` with `weight` over `map` as a plain tensor, outside the autograd graph
+/// (the pre-norm input of [`ConvBnOp`]).
+pub(crate) fn sparse_conv_detached(
+    feats: &Tensor,
+    weight: &Tensor,
+    map: &Arc<KernelMap>,
+) -> Result<Tensor> {
+    feats.contiguous()?.apply_op2_no_bwd(
+        &weight.contiguous()?,
+        &SparseConvOp {
+            map: map.clone(),
+            dir: Dir::Conv,
+        },
+    )
+}
+
+/// A conv followed by batch norm (and optionally ReLU) as one autograd node:
+/// `(x (N_in, C_in), weight (K³, C_in, C_out), [γ; β] (2, C_out)) -> (N_out, C_out)`.
+///
+/// The conv output `z` is computed beforehand ([`sparse_conv_detached`], so the statistics can
+/// be taken from it) and kept here; the node's backward runs the batch-norm backward into a
+/// private buffer and feeds it straight to the conv's input and weight gradients. Compared
+/// with a conv node followed by a batch-norm node, candle then never materialises (zero-fills,
+/// accumulates into) a gradient tensor for `z`.
+pub(crate) struct ConvBnOp {
+    pub map: Arc<KernelMap>,
+    pub z: Tensor,
+    pub mean: Vec<f32>,
+    pub var: Vec<f32>,
+    pub eps: f32,
+    pub train: bool,
+    pub relu: bool,
+}
+
+impl CustomOp3 for ConvBnOp {
+    fn name(&self) -> &'static str {
+        "sparse-conv3d-batch-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        _s1: &CpuStorage,
+        l1: &Layout,
+        _s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let f = self.map.forward_rules();
+        let (ci, co) = check_w(self.name(), l2.dims(), f.kvol)?;
+        if l1.dims() != [f.n_in, ci] {
+            bail!(
+                "{}: features must be ({}, {ci}), got {:?}",
+                self.name(),
+                f.n_in,
+                l1.dims()
+            )
+        }
+        if l3.dims() != [2, co] || self.z.dims() != [f.n_out, co] {
+            bail!(
+                "{}: batch-norm parameters must be (2, {co}) and the conv output ({}, {co}), got {:?} and {:?}",
+                self.name(),
+                f.n_out,
+                l3.dims(),
+                self.z.dims()
+            )
+        }
+        let gb = slice(s3, l3, self.name())?;
+        let y = with_f32(&self.z, |z| {
+            bn_forward(
+                z,
+                co,
+                &self.mean,
+                &self.var,
+                self.eps,
+                &gb[..co],
+                &gb[co..],
+                self.relu,
+            )
+        })?;
+        Ok((CpuStorage::F32(y), Shape::from((f.n_out, co))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        gb: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (f, b) = rules(&self.map, Dir::Conv);
+        let (ci, co) = check_w(self.name(), w.dims(), f.kvol)?;
+        let gamma = gb.get(0)?.to_vec1::<f32>()?;
+        let inv: Vec<f32> = self
+            .var
+            .iter()
+            .map(|v| 1.0 / (v + self.eps).sqrt())
+            .collect();
+        let mut dz = vec![0f32; f.n_out * co];
+        let (dgamma, dbeta) = with_f32(&self.z, |z| {
+            with_f32(res, |y| {
+                with_f32(grad, |g| {
+                    bn_backward(
+                        z, y, g, co, &self.mean, &inv, &gamma, self.train, self.relu, &mut dz,
+                    )
+                })
+            })
+        })???;
+        let dev = x.device();
+        let dx = if x.track_op() {
+            let d = with_f32(w, |wd| conv_rules(b, &dz, co, wd, ci, true))?;
+            Some(Tensor::from_vec(d, (f.n_in, ci), dev)?)
+        } else {
+            None
+        };
+        let dw = if w.track_op() {
+            let d = with_f32(x, |xd| conv_weight_grad(f, xd, ci, &dz, co))?;
+            Some(Tensor::from_vec(d, (f.kvol, ci, co), dev)?)
+        } else {
+            None
+        };
+        let dgb = if gb.track_op() {
+            Some(Tensor::from_vec([dgamma, dbeta].concat(), (2, co), dev)?)
+        } else {
+            None
+        };
+        Ok((dx, dw, dgb))
+    }
 }

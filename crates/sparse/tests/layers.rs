@@ -290,3 +290,129 @@ fn zero_channel_tensors_do_not_panic() -> Result<()> {
     assert_eq!(bn.forward_t(&x, true)?.channels(), 0);
     Ok(())
 }
+
+/// The fused conv + batch norm (+ ReLU) node gives the values, gradients (input, conv weight,
+/// γ, β) and running statistics of the two-node chain, in training and eval mode, for a
+/// submanifold 3×3×3 conv with `C_out % 16 == 0` (register-tiled kernels) and a strided
+/// 2×2×2 conv with an odd `C_out` (gather-GEMM-scatter path).
+#[test]
+fn fused_conv_batch_norm_matches_the_chain() -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut coords = std::collections::BTreeSet::new();
+    while coords.len() < 300 {
+        coords.insert([
+            rng.random_range(0..2),
+            rng.random_range(-6..6),
+            rng.random_range(-6..6),
+            rng.random_range(-4..4),
+        ]);
+    }
+    let coords: Vec<[i32; 4]> = coords.into_iter().collect();
+    for (k, s, cin, cout) in [(3usize, 1usize, 8usize, 16usize), (2, 2, 5, 7)] {
+        for (train, relu) in [(true, true), (true, false), (false, true)] {
+            // the same parameters in two VarMaps (fused / chain): both update running stats
+            let vms = [VarMap::new(), VarMap::new()];
+            let mut layers = Vec::new();
+            for vm in &vms {
+                let vb = VarBuilder::from_varmap(vm, DType::F32, &Device::Cpu);
+                let conv = SparseConv3d::new(cin, cout, k, s, false, vb.pp("c"))?;
+                let bn = SparseBatchNorm::new(cout, vb.pp("bn"))?;
+                layers.push((conv, bn));
+            }
+            for (name, var) in vms[1].data().lock().unwrap().iter() {
+                let src = vms[0].data().lock().unwrap()[name].as_tensor().clone();
+                let src = if name == "bn.weight" || name == "bn.bias" {
+                    // non-trivial γ, β
+                    (src + Tensor::arange(0f32, cout as f32, &Device::Cpu)?.affine(0.1, 0.3)?)?
+                } else {
+                    src
+                };
+                // a fresh tensor (a Var cannot be set to a value derived from itself)
+                let src = Tensor::from_vec(
+                    src.flatten_all()?.to_vec1::<f32>()?,
+                    src.shape(),
+                    &Device::Cpu,
+                )?;
+                var.set(&src)?;
+                vms[0].data().lock().unwrap()[name].set(&src)?;
+            }
+            let feats: Vec<f32> = (0..coords.len() * cin)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let xv = Var::from_slice(&feats, (coords.len(), cin), &Device::Cpu)?;
+            let set = CoordinateSet::new(coords.clone(), 2)?;
+            let x = SparseTensor::new(set, xv.as_tensor().clone())?;
+            let (conv, bn) = &layers[0];
+            let fused = if relu {
+                conv.forward_bn_relu_t(&x, bn, train)?
+            } else {
+                conv.forward_bn_t(&x, bn, train)?
+            };
+            let (conv, bn) = &layers[1];
+            let z = conv.forward(&x)?;
+            let chain = if relu {
+                bn.forward_relu_t(&z, train)?
+            } else {
+                bn.forward_t(&z, train)?
+            };
+            assert!(Arc::ptr_eq(fused.coords(), chain.coords()));
+            let n_out = chain.len();
+            let g: Vec<f32> = (0..n_out * cout)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let g = Tensor::from_slice(&g, (n_out, cout), &Device::Cpu)?;
+            let close = |a: &Tensor, b: &Tensor, what: &str| -> Result<()> {
+                let (a, b) = (
+                    a.flatten_all()?.to_vec1::<f32>()?,
+                    b.flatten_all()?.to_vec1::<f32>()?,
+                );
+                assert_eq!(a.len(), b.len());
+                let scale = b.iter().fold(1f32, |m, v| m.max(v.abs()));
+                let err = a
+                    .iter()
+                    .zip(&b)
+                    .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                assert!(
+                    err <= 1e-5 * scale,
+                    "{what} (k {k}, train {train}, relu {relu}): max error {err}, scale {scale}"
+                );
+                Ok(())
+            };
+            close(fused.feats(), chain.feats(), "output")?;
+            let gf = (fused.feats() * &g)?.sum_all()?.backward()?;
+            let gc = (chain.feats() * &g)?.sum_all()?.backward()?;
+            let grad = |gs: &candle_core::backprop::GradStore, t: &Tensor| {
+                gs.get(t)
+                    .cloned()
+                    .ok_or_else(|| anyhow::anyhow!("no gradient"))
+            };
+            close(
+                &grad(&gf, xv.as_tensor())?,
+                &grad(&gc, xv.as_tensor())?,
+                "input gradient",
+            )?;
+            close(
+                &grad(&gf, layers[0].0.weight())?,
+                &grad(&gc, layers[1].0.weight())?,
+                "weight gradient",
+            )?;
+            for name in ["bn.weight", "bn.bias"] {
+                let a = vms[0].data().lock().unwrap()[name].as_tensor().clone();
+                let b = vms[1].data().lock().unwrap()[name].as_tensor().clone();
+                close(&grad(&gf, &a)?, &grad(&gc, &b)?, name)?;
+            }
+            for name in ["bn.running_mean", "bn.running_var"] {
+                let a = vms[0].data().lock().unwrap()[name].as_tensor().clone();
+                let b = vms[1].data().lock().unwrap()[name].as_tensor().clone();
+                close(&a, &b, name)?;
+                if train {
+                    // moved off the initial (0, 1)
+                    let init = if name.ends_with("mean") { 0.0 } else { 1.0 };
+                    assert!(a.to_vec1::<f32>()?.iter().any(|v| (v - init).abs() > 1e-3));
+                }
+            }
+        }
+    }
+    Ok(())
+}
