@@ -2,21 +2,32 @@
 //! forward, backward-input and backward-weight of every conv geometry of the network,
 //! process CPU time per call (for a loaded machine) and wall time.
 //!
-//! `cargo run --release -p radarloc-radar-net --example layers -- [batch] [reps] [auto|gemm|direct]`
+//! `cargo run --release -p radarloc-radar-net --example layers -- [batch] [reps] [auto|gemm|direct] [name filter]`
+//!
+//! GF/s are per CPU second (the wall time suffers from other processes on a loaded machine).
 
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
 use radarloc_radar_net::kernels;
 use std::time::Instant;
 
-/// User + system CPU time of this process in ms, from /proc/self/stat (10 ms ticks).
+/// CPU time of this process in ms: the sum over its threads of the on-CPU time in
+/// /proc/self/task/*/schedstat (nanoseconds; /proc/self/stat has only 10 ms ticks).
 fn cpu_ms() -> Result<f64> {
-    let s = std::fs::read_to_string("/proc/self/stat")?;
-    let after = s.rsplit_once(')').context("malformed /proc/self/stat")?.1;
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let utime: f64 = f.get(11).context("utime")?.parse()?;
-    let stime: f64 = f.get(12).context("stime")?.parse()?;
-    Ok((utime + stime) * 10.0)
+    let mut ns = 0u64;
+    for task in std::fs::read_dir("/proc/self/task")? {
+        let path = task?.path().join("schedstat");
+        // a thread may exit between the listing and the read
+        let Ok(s) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        let first = s
+            .split_whitespace()
+            .next()
+            .with_context(|| format!("empty {}", path.display()))?;
+        ns += first.parse::<u64>()?;
+    }
+    Ok(ns as f64 / 1e6)
 }
 
 fn time(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
@@ -40,6 +51,7 @@ fn main() -> Result<()> {
         Some("direct") => kernels::ConvAlgo::Direct,
         _ => kernels::ConvAlgo::Auto,
     };
+    let filter = args.get(4).cloned().unwrap_or_default();
     println!(
         "batch {b}, {algo:?}, {} threads",
         rayon::current_num_threads()
@@ -65,6 +77,9 @@ fn main() -> Result<()> {
     let dev = &Device::Cpu;
     let mut tot = [0.0f64; 6];
     for (name, ci, h, w, co, k, s) in layers {
+        if !name.contains(filter.as_str()) {
+            continue;
+        }
         let dims = [b, ci, h, w];
         let x = Tensor::randn(0f32, 1f32, &dims[..], dev)?;
         let wt = Tensor::randn(0f32, 0.1f32, (co, ci, k, k), dev)?;
@@ -77,7 +92,7 @@ fn main() -> Result<()> {
             Ok(())
         })?;
         let bi = time(reps, || {
-            kernels::cyl_conv2d_bwd_input(&gy, &wt, &dims, s, k / 2)?;
+            kernels::cyl_conv2d_bwd_input_with(&gy, &wt, &dims, s, k / 2, algo)?;
             Ok(())
         })?;
         let bw = time(reps, || {
@@ -89,7 +104,7 @@ fn main() -> Result<()> {
         }
         println!(
             "{name:9} {gf:6.3} GFLOP  fwd {:7.2} ms ({:5.1} cpu, {:5.1} GF/s)  bwd-in {:7.2} ms ({:5.1} cpu, {:5.1} GF/s)  bwd-w {:7.2} ms ({:5.1} cpu, {:5.1} GF/s)",
-            f.0, f.1, gf / f.0 * 1e3, bi.0, bi.1, gf / bi.0 * 1e3, bw.0, bw.1, gf / bw.0 * 1e3
+            f.0, f.1, gf / f.1 * 1e3, bi.0, bi.1, gf / bi.1 * 1e3, bw.0, bw.1, gf / bw.1 * 1e3
         );
     }
     println!(

@@ -320,6 +320,62 @@ fn standalone_backward_ops_match_autograd() -> Result<()> {
     Ok(())
 }
 
+#[test]
+fn fused_block_backward_input_matches_loops() -> Result<()> {
+    // dx of a block's first convolution plus that of its 1 x 1 downsample branch, as the
+    // fused training chain computes it (ConvAlgo::Direct: one direct stride-2 pass on
+    // AVX-512 for 3 x 3 on an even width at any size; odd widths, k = 1 and 5 take the
+    // two-pass fallback; Auto picks by size; Gemm never fuses), against the
+    // sum of the direct loops. Batch 1, odd heights, a one-row image, channel counts that
+    // are not multiples of the 6-channel tile, widths beyond one 64-output tile.
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    for &(dims, co, cd, k) in &[
+        ([1, 3, 7, 8], 5, 4, 3),
+        ([2, 4, 9, 12], 7, 13, 3),
+        ([1, 2, 1, 6], 3, 2, 3),
+        ([3, 5, 12, 70], 6, 8, 3),
+        ([1, 1, 16, 48], 32, 32, 3),
+        ([2, 3, 8, 7], 4, 5, 3),
+        ([1, 3, 9, 10], 4, 3, 5),
+        ([2, 3, 6, 8], 4, 3, 1),
+    ] {
+        let w = randn(&mut rng, &[co, dims[1], k, k], DType::F32)?;
+        let wd = randn(&mut rng, &[cd, dims[1], 1, 1], DType::F32)?;
+        let main = Naive {
+            dims,
+            co,
+            k,
+            s: 2,
+            p: k / 2,
+        };
+        let dsn = Naive {
+            dims,
+            co: cd,
+            k: 1,
+            s: 2,
+            p: 0,
+        };
+        let (ho, wo) = main.out_hw();
+        anyhow::ensure!(dsn.out_hw() == (ho, wo), "test shapes must share the grid");
+        let g = randn(&mut rng, &[dims[0], co, ho, wo], DType::F32)?;
+        let gd = randn(&mut rng, &[dims[0], cd, ho, wo], DType::F32)?;
+        let (wv, wdv, gv, gdv) = (vec4(&w)?, vec4(&wd)?, vec4(&g)?, vec4(&gd)?);
+        let mut want = vec![0.0; dims.iter().product()];
+        main.taps(|xi, wi, yi| want[xi] += gv[yi] * wv[wi]);
+        dsn.taps(|xi, wi, yi| want[xi] += gdv[yi] * wdv[wi]);
+        let want = Tensor::from_vec(want, &dims[..], &Device::Cpu)?;
+        for algo in [ConvAlgo::Direct, ConvAlgo::Auto, ConvAlgo::Gemm] {
+            let got = kernels::cyl_conv2d_bwd_input_pair(&g, &w, &gd, &wd, &dims, 2, algo)?;
+            let r = rel_to_max(&got, &want)?;
+            anyhow::ensure!(
+                r <= 2e-6,
+                "pair {dims:?} co={co} cd={cd} k={k} {algo:?}: {r:.2e}"
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Batch norm (+ ReLU) with stock candle ops, PyTorch semantics.
 fn bn_stock(
     x: &Tensor,

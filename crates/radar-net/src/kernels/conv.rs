@@ -5,9 +5,11 @@
 //! (`gemm` crate), with the circular padding fused into the index maps. Images of a batch
 //! run in parallel on rayon; a batch of one parallelises inside the GEMM instead.
 //! [`ConvAlgo::Auto`] takes the direct AVX-512 kernels (`direct.rs`) for f32 where they are
-//! faster: forward, backward-weight, and the stride-1 backward-input (a forward
-//! convolution of the output gradient with the flipped, transposed weights); strided
-//! 1 × 1 convolutions run as one GEMM per image on the subsampled input.
+//! faster: forward, backward-weight, the stride-1 backward-input (a forward
+//! convolution of the output gradient with the flipped, transposed weights) and the
+//! 3 × 3 stride-2 backward-input (four small stride-1 correlations, one per parity class
+//! of input pixels, with a block's downsample branch fused in: `direct::bwd_input_s2`);
+//! strided 1 × 1 convolutions run as one GEMM per image on the subsampled input.
 
 use super::direct;
 use super::gemm_util::{matmul, outer_parallelism, View};
@@ -27,8 +29,10 @@ pub enum ConvAlgo {
     Auto,
     /// im2col / col2im + the `gemm` crate (any CPU, f32 and f64).
     Gemm,
-    /// The direct AVX-512 kernels for f32 (forward and backward-weight; backward-input
-    /// stays on GEMM). Falls back to [`ConvAlgo::Gemm`] for f64 or without AVX-512F.
+    /// The direct AVX-512 kernels for f32 (forward, backward-weight, and the
+    /// backward-input of stride-1 "same" convolutions and of 3 × 3 stride-2 ones on an
+    /// even width; other backward-inputs stay on GEMM). Falls back to [`ConvAlgo::Gemm`]
+    /// for f64 or without AVX-512F.
     Direct,
 }
 
@@ -459,6 +463,21 @@ pub(crate) trait Elem: Pooled {
     fn conv_bwd_input_into(g: &CylConvGeom, dout: &[Self], w: &[Self], dx: &mut [Self], acc: bool) {
         bwd_input_into(g, dout, w, dx, acc)
     }
+    /// The summed input gradients of a block's strided convolution `g` and its 1 × 1
+    /// downsample convolution `gd` of the same input, written to every element of `dx`.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_bwd_input_pair_into(
+        g: &CylConvGeom,
+        dout: &[Self],
+        w: &[Self],
+        gd: &CylConvGeom,
+        dout_d: &[Self],
+        w_d: &[Self],
+        dx: &mut [Self],
+    ) {
+        Self::conv_bwd_input_into(g, dout, w, dx, false);
+        Self::conv_bwd_input_into(gd, dout_d, w_d, dx, true);
+    }
 }
 
 impl Elem for f32 {
@@ -480,9 +499,25 @@ impl Elem for f32 {
     fn conv_bwd_input_into(g: &CylConvGeom, dout: &[f32], w: &[f32], dx: &mut [f32], acc: bool) {
         if !acc && flipped_direct_applies(g) && ConvAlgo::Auto.direct(g, DIRECT_BWDI_MIN_PIXELS) {
             bwd_input_flipped_direct(g, dout, w, dx)
+        } else if !acc
+            && direct::s2_applies(g)
+            && ConvAlgo::Auto.direct(g, DIRECT_BWDI_S2_MIN_PIXELS)
+        {
+            direct::bwd_input_s2(g, dout, w, None, dx)
         } else {
             bwd_input_into(g, dout, w, dx, acc)
         }
+    }
+    fn conv_bwd_input_pair_into(
+        g: &CylConvGeom,
+        dout: &[f32],
+        w: &[f32],
+        gd: &CylConvGeom,
+        dout_d: &[f32],
+        w_d: &[f32],
+        dx: &mut [f32],
+    ) {
+        bwd_input_pair_f32(g, dout, w, gd, dout_d, w_d, dx, ConvAlgo::Auto)
     }
     fn conv_bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
         if is_strided_pointwise(g) {
@@ -566,6 +601,47 @@ fn bwd_input_flipped_direct(g: &CylConvGeom, dout: &[f32], w: &[f32], dx: &mut [
         ..*g
     };
     direct::fwd_into(&gt, dout, &wf, dx, &Epilogue::none());
+}
+
+/// Output pixels per image from which [`ConvAlgo::Auto`] runs the direct stride-2
+/// backward-input alone (`examples/layers.rs`, 1 thread: b1.conv1 15 vs 22 ms CPU,
+/// b2.conv1 5 vs 6.7 ms, b4.conv1 5.3 vs 4.4 ms through GEMM + col2im).
+const DIRECT_BWDI_S2_MIN_PIXELS: usize = 768;
+/// The same with a downsample branch fused in (which saves its own pass and the
+/// accumulation into `dx`).
+const DIRECT_BWDI_PAIR_MIN_PIXELS: usize = 192;
+
+/// [`Elem::conv_bwd_input_pair_into`] for f32 with a chosen implementation.
+#[allow(clippy::too_many_arguments)]
+fn bwd_input_pair_f32(
+    g: &CylConvGeom,
+    dout: &[f32],
+    w: &[f32],
+    gd: &CylConvGeom,
+    dout_d: &[f32],
+    w_d: &[f32],
+    dx: &mut [f32],
+    algo: ConvAlgo,
+) {
+    if pair_fuses(g, gd) && algo.direct(g, DIRECT_BWDI_PAIR_MIN_PIXELS) {
+        direct::bwd_input_s2(g, dout, w, Some((gd.co, dout_d, w_d)), dx)
+    } else if algo == ConvAlgo::Gemm {
+        bwd_input_into(g, dout, w, dx, false);
+        bwd_input_into(gd, dout_d, w_d, dx, true);
+    } else {
+        f32::conv_bwd_input_into(g, dout, w, dx, false);
+        f32::conv_bwd_input_into(gd, dout_d, w_d, dx, true);
+    }
+}
+
+/// A block's strided 3 × 3 convolution `g` and its downsample convolution `gd` (1 × 1,
+/// stride 2, same input and output grid): one fused direct backward-input.
+fn pair_fuses(g: &CylConvGeom, gd: &CylConvGeom) -> bool {
+    direct::s2_applies(g)
+        && gd.k == 1
+        && gd.stride == 2
+        && gd.pad == 0
+        && (gd.b, gd.ci, gd.h, gd.w, gd.ho, gd.wo) == (g.b, g.ci, g.h, g.w, g.ho, g.wo)
 }
 
 /// A strided 1 × 1 convolution without padding (the downsample branches): its im2col
@@ -922,6 +998,14 @@ impl CustomOp2 for CylConvBwdInput {
                 bwd_input_flipped_direct(g, slice(s1, l1, n)?, slice(s2, l2, n)?, &mut dx);
                 CpuStorage::F32(dx)
             }
+            (CpuStorage::F32(_), CpuStorage::F32(_))
+                if direct::s2_applies(g) && self.algo.direct(g, DIRECT_BWDI_S2_MIN_PIXELS) =>
+            {
+                let n = self.name();
+                let mut dx = vec![0f32; g.b * g.in_img()];
+                direct::bwd_input_s2(g, slice(s1, l1, n)?, slice(s2, l2, n)?, None, &mut dx);
+                CpuStorage::F32(dx)
+            }
             _ => dispatch2!(self.name(), s1, l1, s2, l2, |d, w| bwd_input(g, d, w)),
         };
         Ok((out, Shape::from((g.b, g.ci, g.h, g.w))))
@@ -1001,14 +1085,57 @@ pub fn cyl_conv2d_bwd_input(
     stride: usize,
     pad: usize,
 ) -> Result<Tensor> {
+    cyl_conv2d_bwd_input_with(dout, weight, input_dims, stride, pad, ConvAlgo::Auto)
+}
+
+/// [`cyl_conv2d_bwd_input`] with a chosen implementation.
+pub fn cyl_conv2d_bwd_input_with(
+    dout: &Tensor,
+    weight: &Tensor,
+    input_dims: &[usize],
+    stride: usize,
+    pad: usize,
+    algo: ConvAlgo,
+) -> Result<Tensor> {
     let g = CylConvGeom::new(input_dims, weight.dims(), stride, pad)?;
-    dout.contiguous()?.apply_op2_no_bwd(
-        &weight.contiguous()?,
-        &CylConvBwdInput {
-            g,
-            algo: ConvAlgo::Auto,
-        },
-    )
+    dout.contiguous()?
+        .apply_op2_no_bwd(&weight.contiguous()?, &CylConvBwdInput { g, algo })
+}
+
+/// The summed input gradients of a block's first convolution (`weight`, `(Co, Ci, k, k)`,
+/// stride `stride`, padding `k / 2`) and of its 1 × 1 downsample convolution
+/// (`weight_d`, `(Cd, Ci, 1, 1)`, same stride, no padding) of one input of dims
+/// `input_dims`, for their output gradients `dout` and `dout_d`, as the fused train-mode
+/// chain computes it (f32; for tests and benchmarks).
+pub fn cyl_conv2d_bwd_input_pair(
+    dout: &Tensor,
+    weight: &Tensor,
+    dout_d: &Tensor,
+    weight_d: &Tensor,
+    input_dims: &[usize],
+    stride: usize,
+    algo: ConvAlgo,
+) -> Result<Tensor> {
+    let k = weight.dim(2)?;
+    let g = CylConvGeom::new(input_dims, weight.dims(), stride, k / 2)?;
+    let gd = CylConvGeom::new(input_dims, weight_d.dims(), stride, 0)?;
+    if dout.dims() != g.out_shape().dims() || dout_d.dims() != gd.out_shape().dims() {
+        bail!(
+            "cyl_conv2d_bwd_input_pair: gradients {:?} / {:?} do not match the outputs {:?} / {:?}",
+            dout.dims(),
+            dout_d.dims(),
+            g.out_shape(),
+            gd.out_shape()
+        )
+    }
+    if gd.k != 1 || (gd.ho, gd.wo) != (g.ho, g.wo) {
+        bail!("cyl_conv2d_bwd_input_pair: the downsample branch must be 1 x 1 on the same output grid, got {gd:?} vs {g:?}")
+    }
+    let t = |x: &Tensor| x.contiguous()?.flatten_all()?.to_vec1::<f32>();
+    let (d, w, dd, wd) = (t(dout)?, t(weight)?, t(dout_d)?, t(weight_d)?);
+    let mut dx = vec![0f32; g.b * g.in_img()];
+    bwd_input_pair_f32(&g, &d, &w, &gd, &dd, &wd, &mut dx, algo);
+    Tensor::from_vec(dx, input_dims, dout.device())
 }
 
 /// Backward-weight of [`cyl_conv2d`] alone (for benchmarks and tests): `dw` for `dout`.

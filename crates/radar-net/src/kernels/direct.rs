@@ -438,3 +438,177 @@ pub(crate) fn bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
     }
     dw
 }
+
+/// True when [`bwd_input_s2`] handles geometry `g`: a 3 × 3 convolution with stride 2,
+/// padding 1 and an even width (the blocks' first convolutions; an odd width mixes the
+/// column phases across the circular seam).
+pub(crate) fn s2_applies(g: &CylConvGeom) -> bool {
+    g.k == 3 && g.stride == 2 && g.pad == 1 && g.w >= 2 && g.w.is_multiple_of(2)
+}
+
+/// Where one tap of a stride-2 backward-input phase reads and which weight it takes.
+#[derive(Clone, Copy)]
+enum S2Tap {
+    /// `w[co][ci][kh][kw]` of the 3 × 3 convolution.
+    Main { co: usize, kh: usize, kw: usize },
+    /// `wd[cd][ci]` of the 1 × 1 downsample convolution.
+    Ds { cd: usize },
+}
+
+/// Backward-input of a 3 × 3, stride-2, padding-1 cylindrical convolution on an even
+/// width ([`s2_applies`]), plus, when `ds = Some((cd, dout_d, w_d))`, that of a 1 × 1
+/// stride-2 convolution without padding of the same input (`cd` output channels, weight
+/// `(cd, Ci)`, gradient `(B, cd, Ho, Wo)`): the two input gradients summed, written to
+/// every element of `dx` (`B × Ci × H × W`).
+///
+/// Each parity class `(a, b)` of input pixels `(2i + a, 2j + b)` receives a fixed subset
+/// of the taps (`kh = 1` for even rows; `kh = 0` one output row down and `kh = 2` for odd
+/// rows; the same along the width, circular), so every class is a small stride-1
+/// correlation of the output gradient. It runs on the direct forward micro-kernel over
+/// the gradient padded by one zero row below and one circular column on the right; the
+/// downsample taps join the `(0, 0)` class. No `col2im`, no accumulation pass.
+pub(crate) fn bwd_input_s2(
+    g: &CylConvGeom,
+    dout: &[f32],
+    w: &[f32],
+    ds: Option<(usize, &[f32], &[f32])>,
+    dx: &mut [f32],
+) {
+    debug_assert!(s2_applies(g));
+    let (ho, wo, ci) = (g.ho, g.wo, g.ci);
+    let cd = ds.map_or(0, |d| d.0);
+    let ch = g.co + cd;
+    let wq = wo + 1;
+    let plane = (ho + 1) * wq;
+    let npad = (ho * wq).div_ceil(NT) * NT;
+    let len = ch * plane + npad + wq + 2;
+    // taps per class (a, b): (kernel row, row shift) pairs times (kernel column, shift)
+    let sub = |a: usize| -> &'static [(usize, usize)] {
+        if a == 0 {
+            &[(1, 0)]
+        } else {
+            &[(0, 1), (2, 0)]
+        }
+    };
+    let tiles = ci.div_ceil(CT);
+    let classes: Vec<(usize, usize, Vec<usize>, Vec<f32>)> = [(0, 0), (0, 1), (1, 0), (1, 1)]
+        .into_iter()
+        .map(|(a, b)| {
+            let mut taps = Vec::new();
+            for co in 0..g.co {
+                for &(kh, dh) in sub(a) {
+                    for &(kw, dw) in sub(b) {
+                        taps.push((co * plane + dh * wq + dw, S2Tap::Main { co, kh, kw }));
+                    }
+                }
+            }
+            if a == 0 && b == 0 {
+                for c in 0..cd {
+                    taps.push(((g.co + c) * plane, S2Tap::Ds { cd: c }));
+                }
+            }
+            let nt = taps.len();
+            let mut wpk = vec![0f32; tiles * nt * CT];
+            for i in 0..ci {
+                let (t, j) = (i / CT, i % CT);
+                for (k, &(_, tap)) in taps.iter().enumerate() {
+                    wpk[(t * nt + k) * CT + j] = match tap {
+                        S2Tap::Main { co, kh, kw } => w[((co * ci + i) * 3 + kh) * 3 + kw],
+                        S2Tap::Ds { cd: c } => ds.map_or(0.0, |d| d.2[c * ci + i]),
+                    };
+                }
+            }
+            let rows = if a == 0 { ho } else { g.h / 2 };
+            (
+                a * 2 + b,
+                rows,
+                taps.into_iter().map(|t| t.0).collect(),
+                wpk,
+            )
+        })
+        .collect();
+    let (npix, ni) = (g.npix(), ci * g.h * g.w);
+    let image = |bi: usize, dxb: &mut [f32], par: bool| {
+        let mut d = Scratch::<f32>::take(len);
+        for c in 0..ch {
+            let src = if c < g.co {
+                &dout[(bi * g.co + c) * npix..][..npix]
+            } else {
+                let (_, dd, _) = ds.expect("downsample channels without a gradient");
+                &dd[(bi * cd + c - g.co) * npix..][..npix]
+            };
+            let dpl = &mut d[c * plane..(c + 1) * plane];
+            for (row, dst) in src.chunks_exact(wo).zip(dpl.chunks_exact_mut(wq)) {
+                dst[..wo].copy_from_slice(row);
+                dst[wo] = row[0];
+            }
+            dpl[ho * wq..].fill(0.0);
+        }
+        d[ch * plane..].fill(0.0);
+        let d: &[f32] = &d;
+        // per tile of CT input channels: both column classes of a row class, then their
+        // interleave into the tile's rows 2i + a while the class outputs are in cache
+        let tile = |t: usize, dxt: &mut [f32]| {
+            let mut ys = [
+                Scratch::<f32>::take(CT * npad),
+                Scratch::<f32>::take(CT * npad),
+            ];
+            for a in 0..2 {
+                for (b, y) in ys.iter_mut().enumerate() {
+                    let (_, rows, offs, wpk) = &classes[a * 2 + b];
+                    let nt = offs.len();
+                    let wt = &wpk[t * nt * CT..(t + 1) * nt * CT];
+                    for n0 in (0..(rows * wq).div_ceil(NT) * NT).step_by(NT) {
+                        // SAFETY: `available()` was checked by the caller; every read
+                        // `d[off + n0 + 63]` stays below `(ch - 1)·plane + wq + 1 + npad
+                        // < len`, `wt` holds `nt · CT` values and `y` `CT · npad` with
+                        // `n0 + NT <= npad`.
+                        #[cfg(target_arch = "x86_64")]
+                        unsafe {
+                            avx512::fwd_tile(
+                                d.as_ptr().add(n0),
+                                offs,
+                                wt.as_ptr(),
+                                y.as_mut_ptr().add(n0),
+                                npad,
+                            );
+                        }
+                    }
+                }
+                let rows = classes[a * 2].1;
+                let (y0, y1): (&[f32], &[f32]) = (&ys[0], &ys[1]);
+                for (c, plane) in dxt.chunks_exact_mut(g.h * g.w).enumerate() {
+                    for i in 0..rows {
+                        let at = c * npad + i * wq;
+                        let (e, o) = (&y0[at..at + wo], &y1[at..at + wo]);
+                        let dst = &mut plane[(2 * i + a) * g.w..][..g.w];
+                        for (pair, (&p, &q)) in dst.chunks_exact_mut(2).zip(e.iter().zip(o)) {
+                            pair[0] = p;
+                            pair[1] = q;
+                        }
+                    }
+                }
+            }
+        };
+        let tl = CT * g.h * g.w;
+        if par {
+            dxb.par_chunks_mut(tl)
+                .enumerate()
+                .for_each(|(t, dxt)| tile(t, dxt));
+        } else {
+            for (t, dxt) in dxb.chunks_mut(tl).enumerate() {
+                tile(t, dxt);
+            }
+        }
+    };
+    let nt = rayon::current_num_threads();
+    if g.b >= nt && nt > 1 {
+        dx.par_chunks_mut(ni)
+            .enumerate()
+            .for_each(|(bi, dxb)| image(bi, dxb, false));
+    } else {
+        for (bi, dxb) in dx.chunks_mut(ni).enumerate() {
+            image(bi, dxb, nt > 1);
+        }
+    }
+}

@@ -11,7 +11,8 @@ mod train;
 
 pub use bn::{batch_norm_eval, batch_norm_train};
 pub use conv::{
-    cyl_conv2d, cyl_conv2d_bwd_input, cyl_conv2d_bwd_weight, cyl_conv2d_with, ConvAlgo, CylConvGeom,
+    cyl_conv2d, cyl_conv2d_bwd_input, cyl_conv2d_bwd_input_pair, cyl_conv2d_bwd_input_with,
+    cyl_conv2d_bwd_weight, cyl_conv2d_with, ConvAlgo, CylConvGeom,
 };
 pub use eltwise::add_relu_fused;
 pub use tconv::{conv_transpose_k_eq_s, TConvGeom};

@@ -479,8 +479,7 @@ impl<T: Elem> TrainChain<T> {
                     dpack[od.0..od.0 + od.1].copy_from_slice(&dwd);
                     if need_dx {
                         let mut d = Scratch::take(input.len());
-                        T::conv_bwd_input_into(&c1.g, &dz1, p1.w, &mut d, false);
-                        T::conv_bwd_input_into(&ds.g, &dzd, pd.w, &mut d, true);
+                        T::conv_bwd_input_pair_into(&c1.g, &dz1, p1.w, &ds.g, &dzd, pd.w, &mut d);
                         dx = Some(d);
                     }
                 }
