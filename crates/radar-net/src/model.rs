@@ -592,9 +592,9 @@ impl RadarLoc {
     }
 
     /// Train-mode descriptors with the trunk as two fused autograd nodes
-    /// ([`kernels::train_chain`]: conv0 + blocks 1–3, then block 4), the FPN head and GeM
-    /// as candle ops. Same result, gradients and running-statistics update as
-    /// `forward_graph_t(x, true)` up to rounding; taken by `forward_t(x, true)` for the
+    /// ([`kernels::train_chain`]: conv0 + blocks 1–3, then block 4), the FPN head as
+    /// candle ops, GeM as a third node ([`kernels::gem_pool`]). Same result, gradients and
+    /// running-statistics update as `forward_graph_t(x, true)` up to rounding; taken by `forward_t(x, true)` for the
     /// published variant with the custom kernels on CPU (f32/f64).
     pub fn forward_train_fused(&self, x: &Tensor) -> Result<Tensor> {
         self.check_input(x)?;
@@ -622,7 +622,7 @@ impl RadarLoc {
         let z = kernels::conv_transpose_k_eq_s(&z, &self.tconv_weight)?;
         let z = z.broadcast_add(&self.tconv_bias.reshape((1, (), 1, 1))?)?;
         let fpn = (z + self.lateral3.forward(&b3)?)?;
-        Ok(self.pooling.forward(&fpn)?)
+        Ok(kernels::gem_pool(&fpn, &self.pooling.p, self.pooling.eps)?)
     }
 
     /// One fused train-mode node: the stem (when `stem`) and `blocks`, with the

@@ -376,6 +376,41 @@ fn fused_block_backward_input_matches_loops() -> Result<()> {
     Ok(())
 }
 
+#[test]
+fn gem_pool_matches_candle_ops_forward_and_backward() -> Result<()> {
+    // the fused GeM node against candle's maximum / pow / mean graph: descriptors and the
+    // gradients of x (half the values below eps, which get none) and of the exponent
+    let mut rng = ChaCha8Rng::seed_from_u64(19);
+    for (dtype, tol) in [(DType::F64, 1e-12), (DType::F32, 1e-5)] {
+        for &(dims, p0) in &[([1usize, 3usize, 1usize, 5usize], 3.0), ([2, 4, 3, 7], 2.4)] {
+            let x = Var::from_tensor(&randn(&mut rng, &dims, dtype)?)?;
+            let p = Var::from_tensor(&Tensor::new(&[p0], &Device::Cpu)?.to_dtype(dtype)?)?;
+            let eps = 1e-6;
+            let y = kernels::gem_pool(x.as_tensor(), p.as_tensor(), eps)?;
+            let pr = p.as_tensor().reshape((1, 1, 1, 1))?;
+            let ys = x
+                .as_tensor()
+                .maximum(eps)?
+                .broadcast_pow(&pr)?
+                .mean((2, 3))?
+                .broadcast_pow(&p.as_tensor().reshape((1, 1))?.recip()?)?;
+            let g = randn(&mut rng, y.dims(), dtype)?;
+            let ga = (&y * &g)?.sum_all()?.backward()?;
+            let gs = (&ys * &g)?.sum_all()?.backward()?;
+            let tag = format!("gem {dims:?} p={p0} {dtype:?}");
+            anyhow::ensure!(rel_to_max(&y, &ys)? <= tol, "{tag}: forward");
+            for (name, v) in [("dx", x.as_tensor()), ("dp", p.as_tensor())] {
+                let r = rel_to_max(
+                    ga.get(v).expect("fused gradient"),
+                    gs.get(v).expect("graph gradient"),
+                )?;
+                anyhow::ensure!(r <= tol, "{tag}: {name} {r:.2e}");
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Batch norm (+ ReLU) with stock candle ops, PyTorch semantics.
 fn bn_stock(
     x: &Tensor,

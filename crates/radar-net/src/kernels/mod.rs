@@ -4,6 +4,7 @@ mod bn;
 mod conv;
 mod direct;
 mod eltwise;
+mod gem;
 mod gemm_util;
 mod scratch;
 mod tconv;
@@ -15,6 +16,7 @@ pub use conv::{
     cyl_conv2d_bwd_weight, cyl_conv2d_with, ConvAlgo, CylConvGeom,
 };
 pub use eltwise::add_relu_fused;
+pub use gem::gem_pool;
 pub use tconv::{conv_transpose_k_eq_s, TConvGeom};
 pub use train::{pack_len, train_chain, BnStats, ConvSpec, Unit};
 
