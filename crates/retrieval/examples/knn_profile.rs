@@ -1,8 +1,8 @@
 //! `cargo run --release -p radarloc-retrieval --example knn_profile -- [ROUNDS [QUERY_BLOCK
-//! MAP_BLOCK [KERNEL [EXTRA_CANDIDATES]]]]`: the kNN benchmark's workload (6 000 queries × 6 000 × 256-d
+//! MAP_BLOCK [KERNEL [EXTRA_CANDIDATES [AMX_EXTRA_CANDIDATES]]]]]`: the kNN benchmark's workload (6 000 queries × 6 000 × 256-d
 //! N(0, 1), k = 25, index build included) in a loop, for `perf record`, block-size and
-//! kernel trials (`KERNEL` = `auto` | `portable`, or `ab` to alternate the two round by
-//! round); prints the wall and process CPU time (all threads, from
+//! kernel trials (`KERNEL` = `auto` | `avx512` | `portable`, or `ab` to alternate
+//! `avx512` and `auto` round by round); prints the wall and process CPU time (all threads, from
 //! `/proc/self/task/*/schedstat`, Linux only) of every round.
 
 use radarloc_retrieval::{DescriptorIndex, Descriptors, KnnConfig, KnnKernel};
@@ -46,9 +46,10 @@ fn main() -> anyhow::Result<()> {
     let defaults = KnnConfig::default();
     let kernels: Vec<KnnKernel> = match std::env::args().nth(4).as_deref() {
         None | Some("auto") => vec![KnnKernel::Auto],
+        Some("avx512") => vec![KnnKernel::Avx512],
         Some("portable") => vec![KnnKernel::Portable],
-        Some("ab") => vec![KnnKernel::Portable, KnnKernel::Auto],
-        Some(other) => anyhow::bail!("unknown kernel {other:?} (auto | portable | ab)"),
+        Some("ab") => vec![KnnKernel::Avx512, KnnKernel::Auto],
+        Some(other) => anyhow::bail!("unknown kernel {other:?} (auto | avx512 | portable | ab)"),
     };
     let (n, dim, k) = (6000, 256, 25);
     let map = Descriptors::new("map", normal(n, dim, 0), dim)?;
@@ -59,15 +60,18 @@ fn main() -> anyhow::Result<()> {
                 query_block: arg(2, defaults.query_block)?,
                 map_block: arg(3, defaults.map_block)?,
                 extra_candidates: arg(5, defaults.extra_candidates)?,
+                amx_extra_candidates: arg(6, defaults.amx_extra_candidates)?,
                 kernel,
             };
             let (t, cpu) = (std::time::Instant::now(), process_cpu_s());
             let index = DescriptorIndex::with_config(map.clone(), config)?;
+            let build_cpu = process_cpu_s() - cpu;
             let nn = index.search(&queries, k)?;
             println!(
-                "round {r} {kernel:?}: {:.3} s wall, {:.3} s cpu (first neighbour of query 0: {})",
+                "round {r} {kernel:?}: {:.3} s wall, {:.3} s cpu, of which index build {:.3} s (first neighbour of query 0: {})",
                 t.elapsed().as_secs_f64(),
                 process_cpu_s() - cpu,
+                build_cpu,
                 nn.indices(0)[0]
             );
         }

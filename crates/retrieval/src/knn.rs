@@ -3,14 +3,16 @@
 //! [`DescriptorIndex::search`] computes approximate squared distances of queries to map rows
 //! in the form `‖q‖² + ‖m‖² − 2 q·m` (f32), keeps a few more than `k` candidates per query
 //! (a threshold buffer), then re-ranks the candidates by the exact squared distance
-//! `Σ (q_i − m_i)²` accumulated in f64 — the very function [`brute_force_knn`] uses. Two
-//! candidate searches exist ([`KnnKernel`]): on CPUs with AVX-512F (detected at run time) a
-//! register-tiled micro-kernel fused with the threshold test, which never writes the
-//! distance matrix (`knn/fused.rs`); elsewhere, or when asked, the portable path, one GEMM
-//! per block (the `gemm` crate) into a distance block that is then scanned. A rigorous
-//! bound on the f32 rounding error of that form (valid for any summation order, so for
-//! both searches) decides whether the candidate list provably holds the true top `k`; when
-//! it might not (many near-ties), that one query falls back to an exact scan. The result is
+//! `Σ (q_i − m_i)²` accumulated in f64 — the very function [`brute_force_knn`] uses. Three
+//! candidate searches exist ([`KnnKernel`]), picked at run time: on CPUs with AMX-BF16
+//! (and the OS's permission, Linux) bf16 tile dot products fused with the threshold test
+//! (`knn/amx.rs`); on CPUs with AVX-512F a register-tiled f32 micro-kernel fused with the
+//! threshold test (`knn/fused.rs`); neither writes the distance matrix. Elsewhere, or when
+//! asked, the portable path: one GEMM per block (the `gemm` crate) into a distance block
+//! that is then scanned. A rigorous bound on the rounding error of the approximate values
+//! (f32: valid for any summation order, so for both f32 searches; bf16: its own, wider
+//! bound) decides whether the candidate list provably holds the true top `k`; when it might
+//! not (many near-ties), that one query falls back to an exact scan. The result is
 //! therefore *identical* to [`brute_force_knn`], indices and distances, not just close.
 //!
 //! **Ties:** neighbours are ordered by (exact f64 squared distance, map index): among map
@@ -26,6 +28,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, RetrievalError};
 
+#[cfg(target_arch = "x86_64")]
+mod amx;
 #[cfg(target_arch = "x86_64")]
 mod fused;
 
@@ -137,8 +141,13 @@ pub struct KnnConfig {
     /// Map rows per block (one GEMM of the portable path; the rows the fused kernel keeps
     /// in L2 while every query group of a block passes over them).
     pub map_block: usize,
-    /// Extra candidates kept per query beyond `k` before the exact re-ranking.
+    /// Extra candidates kept per query beyond `k` before the exact re-ranking (f32
+    /// kernels).
     pub extra_candidates: usize,
+    /// The same for the AMX kernel, whose bf16 values have a wider error bound, so more
+    /// map rows lie within reach of the k-th candidate (too few only costs speed: a query
+    /// whose list cannot prove that it holds the true top k is scanned exactly).
+    pub amx_extra_candidates: usize,
     /// Which candidate search runs.
     pub kernel: KnnKernel,
 }
@@ -148,10 +157,14 @@ pub struct KnnConfig {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum KnnKernel {
-    /// The fused AVX-512 kernel when the CPU has AVX-512F (detected at run time), else the
-    /// portable path.
+    /// The AMX kernel (`knn/amx.rs`: split-bf16 tile dot products with a proven error
+    /// bound) when the CPU has AMX-TILE, AMX-BF16 and AVX-512F and the OS grants the tile
+    /// state (Linux), else as [`KnnKernel::Avx512`].
     #[default]
     Auto,
+    /// The fused AVX-512 kernel when the CPU has AVX-512F (detected at run time), else the
+    /// portable path.
+    Avx512,
     /// The portable path whatever the CPU: a `gemm`-crate GEMM per block into a distance
     /// block, then a threshold scan of it.
     Portable,
@@ -163,6 +176,7 @@ impl Default for KnnConfig {
             query_block: 128,
             map_block: 2048,
             extra_candidates: 16,
+            amx_extra_candidates: 64,
             kernel: KnnKernel::Auto,
         }
     }
@@ -243,6 +257,9 @@ enum MapLayout {
     /// AVX-512 path: 32-row panels for the fused kernel of [`fused`].
     #[cfg(target_arch = "x86_64")]
     Packed(fused::PackedMap),
+    /// AMX path: split-bf16 B tiles for the kernel of [`amx`].
+    #[cfg(target_arch = "x86_64")]
+    Amx(amx::AmxMap),
 }
 
 impl DescriptorIndex {
@@ -269,7 +286,18 @@ impl DescriptorIndex {
             .fold(0.0, f64::max);
         let dim = map.dim();
         #[cfg(target_arch = "x86_64")]
-        if config.kernel == KnnKernel::Auto && std::arch::is_x86_feature_detected!("avx512f") {
+        if config.kernel == KnnKernel::Auto && amx::available() {
+            let packed = amx::AmxMap::new(map.as_slice(), dim, &squared_norms);
+            return Ok(Self {
+                map,
+                squared_norms,
+                max_norm,
+                layout: MapLayout::Amx(packed),
+                config,
+            });
+        }
+        #[cfg(target_arch = "x86_64")]
+        if config.kernel != KnnKernel::Portable && std::arch::is_x86_feature_detected!("avx512f") {
             let packed = fused::PackedMap::new(map.as_slice(), dim, &squared_norms);
             return Ok(Self {
                 map,
@@ -312,12 +340,19 @@ impl DescriptorIndex {
     pub fn search(&self, queries: &Descriptors, k: usize) -> Result<Neighbours> {
         let dim = check_dims(&self.map, queries, k)?;
         let k = k.min(self.map.len());
-        let capacity = (k + self.config.extra_candidates).min(self.map.len());
+        let extra = match self.layout {
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Amx(_) => self.config.amx_extra_candidates,
+            _ => self.config.extra_candidates,
+        };
+        let capacity = (k + extra).min(self.map.len());
         let qb = match self.layout {
             MapLayout::Transposed(_) => self.config.query_block,
             // Whole groups of the fused kernel.
             #[cfg(target_arch = "x86_64")]
             MapLayout::Packed(_) => self.config.query_block.next_multiple_of(fused::MR),
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Amx(_) => self.config.query_block.next_multiple_of(amx::MR),
         };
 
         let per_block: Vec<(Vec<usize>, Vec<f32>)> = queries
@@ -374,6 +409,14 @@ impl DescriptorIndex {
                 // only differences of values, and their error bound is no larger.
                 unsafe { fused::scan(&groups, packed, panels, &mut tops) };
             }
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Amx(packed) => {
+                let groups = amx::pack_queries(block, dim);
+                let panels = mb.div_ceil(amx::NR).min(packed.panels());
+                // SAFETY: the layout is only `Amx` when `amx::available()` returned true
+                // (checked when the index was built). Its values leave out ‖q‖² too.
+                unsafe { amx::scan(&groups, packed, panels, &mut tops) };
+            }
         }
 
         // Per query: the candidates that may be in the true top k (or an exact scan when
@@ -392,7 +435,12 @@ impl DescriptorIndex {
                                                 // only differences of values are used below, so the same bound holds.
             let q_norm = f64::from(q_norms[qi]).sqrt();
             let unit = f64::from(f32::EPSILON) / 2.0;
-            let bound = 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2);
+            let bound = match self.layout {
+                // The split-bf16 values have their own bound (see `amx::value_error_bound`).
+                #[cfg(target_arch = "x86_64")]
+                MapLayout::Amx(_) => amx::value_error_bound(dim, q_norm, self.max_norm),
+                _ => 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2),
+            };
             // Any true top-k neighbour has approx <= kth + 2 * bound.
             let reach = f64::from(candidates[k - 1].0) + 2.0 * bound;
             let last = f64::from(candidates[candidates.len() - 1].0);
@@ -789,6 +837,7 @@ mod tests {
             query_block: 37,
             map_block: 256,
             extra_candidates: 8,
+            amx_extra_candidates: 8,
             ..KnnConfig::default()
         };
         let slow = brute_force_knn(&map, &queries, 25).unwrap();
@@ -841,21 +890,97 @@ mod tests {
         assert_eq!(slow.indices(0)[0], 0);
     }
 
-    /// Indexes `map` with `config` under both kernels; checks that `Auto` really runs the
-    /// fused kernel where the CPU has AVX-512F (so the two results are two code paths).
-    fn both_kernels(map: &Descriptors, config: &KnnConfig) -> [DescriptorIndex; 2] {
-        let auto = DescriptorIndex::with_config(map.clone(), config.clone()).unwrap();
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            assert!(matches!(auto.layout, MapLayout::Packed(_)));
-        }
-        let portable_config = KnnConfig {
-            kernel: KnnKernel::Portable,
-            ..config.clone()
+    /// Indexes `map` with `config` under every kernel (`Auto`, `Avx512`, `Portable`);
+    /// checks that each runs the code path it should on this CPU: `Auto` the AMX kernel
+    /// where AMX is usable, `Avx512` the fused kernel where the CPU has AVX-512F, so every
+    /// search that can run here is compared with the brute-force scan.
+    fn both_kernels(map: &Descriptors, config: &KnnConfig) -> [DescriptorIndex; 3] {
+        let with = |kernel| {
+            let config = KnnConfig {
+                kernel,
+                ..config.clone()
+            };
+            DescriptorIndex::with_config(map.clone(), config).unwrap()
         };
-        let portable = DescriptorIndex::with_config(map.clone(), portable_config).unwrap();
+        let (auto, avx512, portable) = (
+            with(KnnKernel::Auto),
+            with(KnnKernel::Avx512),
+            with(KnnKernel::Portable),
+        );
+        #[cfg(target_arch = "x86_64")]
+        {
+            let has_avx512 = std::arch::is_x86_feature_detected!("avx512f");
+            if amx::available() {
+                assert!(matches!(auto.layout, MapLayout::Amx(_)));
+            } else if has_avx512 {
+                assert!(matches!(auto.layout, MapLayout::Packed(_)));
+            }
+            if has_avx512 {
+                assert!(matches!(avx512.layout, MapLayout::Packed(_)));
+            }
+        }
         assert!(matches!(portable.layout, MapLayout::Transposed(_)));
-        [auto, portable]
+        [auto, avx512, portable]
+    }
+
+    /// The AMX kernel's values (`‖m‖² − 2 q·m` from split-bf16 tiles) against the same
+    /// quantity in f64: every error within `amx::value_error_bound`, on rows of widely
+    /// spread magnitudes (so the low bf16 halves matter) and ragged sizes. Skipped (with
+    /// a note) where AMX is not usable.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn amx_values_stay_within_their_error_bound() {
+        if !amx::available() {
+            eprintln!("AMX not usable on this machine: AMX value test skipped");
+            return;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        for &(n, dim, nq) in &[(70, 19, 33), (64, 256, 40), (5, 1, 3), (100, 47, 17)] {
+            let spread = |rng: &mut ChaCha8Rng| -> f32 {
+                let scale = 10f32.powi(rng.random_range(-3..=3));
+                rng.random_range(-1.0f32..1.0) * scale
+            };
+            let map_rows: Vec<f32> = (0..n * dim).map(|_| spread(&mut rng)).collect();
+            let query_rows: Vec<f32> = (0..nq * dim).map(|_| spread(&mut rng)).collect();
+            let map = Descriptors::new("map", map_rows, dim).unwrap();
+            let norms: Vec<f32> = map
+                .as_slice()
+                .chunks_exact(dim)
+                .map(sum_of_squares::<f32>)
+                .collect();
+            let max_norm = map
+                .as_slice()
+                .chunks_exact(dim)
+                .map(|r| sum_of_squares::<f64>(r).sqrt())
+                .fold(0.0, f64::max);
+            let packed = amx::AmxMap::new(map.as_slice(), dim, &norms);
+            let groups = amx::pack_queries(&query_rows, dim);
+            // Capacity = map size: the threshold stays +∞ and every row is offered.
+            let mut tops: Vec<TopCandidates> = (0..nq).map(|_| TopCandidates::new(n)).collect();
+            // SAFETY: `amx::available()` returned true above.
+            unsafe { amx::scan(&groups, &packed, 2, &mut tops) };
+            for (qi, top) in tops.into_iter().enumerate() {
+                let q = &query_rows[qi * dim..(qi + 1) * dim];
+                let q_norm = sum_of_squares::<f64>(q).sqrt();
+                let bound = amx::value_error_bound(dim, q_norm, max_norm);
+                let values = top.into_sorted();
+                assert_eq!(values.len(), n);
+                for (approx, i) in values {
+                    let m = map.row(i);
+                    let dot: f64 = q
+                        .iter()
+                        .zip(m)
+                        .map(|(&a, &b)| f64::from(a) * f64::from(b))
+                        .sum();
+                    let exact = sum_of_squares::<f64>(m) - 2.0 * dot;
+                    let err = (f64::from(approx) - exact).abs();
+                    assert!(
+                        err <= bound,
+                        "query {qi}, row {i}: error {err} > bound {bound}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
@@ -881,6 +1006,7 @@ mod tests {
                 query_block,
                 map_block,
                 extra_candidates: 4,
+                amx_extra_candidates: 4,
                 ..KnnConfig::default()
             };
             let slow = brute_force_knn(&map, &queries, k).unwrap();
@@ -916,6 +1042,7 @@ mod tests {
         for extra_candidates in [0, 3, 32] {
             let config = KnnConfig {
                 extra_candidates,
+                amx_extra_candidates: extra_candidates,
                 ..KnnConfig::default()
             };
             for index in both_kernels(&map, &config) {
@@ -984,6 +1111,7 @@ mod tests {
             query_block: 1,
             map_block: 64,
             extra_candidates: 2,
+            amx_extra_candidates: 2,
             ..KnnConfig::default()
         };
         for index in both_kernels(&map, &config) {

@@ -5,9 +5,10 @@
 //! No candle and no paths here (see ARCHITECTURE.md): inputs are plain slices and small
 //! validated types, outputs are values, strings and PNG bytes the caller writes.
 //!
-//! - [`knn`]: [`DescriptorIndex`] — exact Euclidean kNN (fused AVX-512 dot-product +
-//!   threshold kernel, or GEMM + threshold scan where AVX-512 is missing, then an exact
-//!   re-ranking), identical to [`brute_force_knn`] (ties: lower map index first).
+//! - [`knn`]: [`DescriptorIndex`] — exact Euclidean kNN (AMX bf16 tile or AVX-512 f32
+//!   dot-product kernels fused with the threshold test, chosen at run time, or GEMM +
+//!   threshold scan where neither exists, then an exact re-ranking with a proven error
+//!   bound), identical to [`brute_force_knn`] (ties: lower map index first).
 //! - [`geo`]: [`PositionIndex`] — map positions in a kiddo k-d tree.
 //! - [`recall`]: [`RecallEvaluator`] — the 20 m query filter and Recall@1..25 at 5 / 10 m.
 //! - [`rotation`]: seeded random query rotations for the rotation-invariance variant.
