@@ -3,10 +3,12 @@
 //! They replace chains of candle element-wise ops (each a full pass over `N × C` and a fresh
 //! allocation) on the hot path of a sparse network.
 
+use crate::kernel::par_written_chunks;
 use candle_core::{
     bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor,
 };
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// Rows per parallel chunk.
 const ROWS: usize = 512;
@@ -76,6 +78,17 @@ pub(crate) fn channel_stats(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
     (mean, var)
 }
 
+/// The per-channel affine form `y = x · scale + shift` of a batch norm.
+fn bn_affine(mean: &[f32], var: &[f32], eps: f32, g: &[f32], b: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let scale: Vec<f32> = var
+        .iter()
+        .zip(g)
+        .map(|(v, g)| (1.0 / (v + eps).sqrt()) * g)
+        .collect();
+    let shift: Vec<f32> = (0..mean.len()).map(|j| b[j] - mean[j] * scale[j]).collect();
+    (scale, shift)
+}
+
 /// `relu?(γ · (x − mean) / sqrt(var + eps) + β)` over an `(N, C)` matrix.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn bn_forward(
@@ -88,69 +101,82 @@ pub(crate) fn bn_forward(
     b: &[f32],
     relu: bool,
 ) -> Vec<f32> {
-    let scale: Vec<f32> = var
-        .iter()
-        .zip(g)
-        .map(|(v, g)| (1.0 / (v + eps).sqrt()) * g)
-        .collect();
-    let shift: Vec<f32> = (0..c).map(|j| b[j] - mean[j] * scale[j]).collect();
-    let mut y = vec![0f32; x.len()];
-    y.par_chunks_mut(ROWS * c.max(1))
-        .zip(x.par_chunks(ROWS * c.max(1)))
-        .for_each(|(yc, xc)| {
-            // zipped iterators (no bounds checks) so the channel loop vectorises
-            for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
-                let it = yr.iter_mut().zip(xr).zip(scale.iter().zip(&shift));
-                if relu {
-                    it.for_each(|((y, &x), (&a, &b))| *y = (x * a + b).max(0.0));
-                } else {
-                    it.for_each(|((y, &x), (&a, &b))| *y = x * a + b);
-                }
+    let (scale, shift) = bn_affine(mean, var, eps, g, b);
+    let ch = ROWS * c.max(1);
+    par_written_chunks(x.len(), ch, |i, yc| {
+        let xc = &x[i * ch..(i * ch + yc.len())];
+        // zipped iterators (no bounds checks) so the channel loop vectorises
+        for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+            let it = yr.iter_mut().zip(xr).zip(scale.iter().zip(&shift));
+            if relu {
+                it.for_each(|((y, &x), (&a, &b))| {
+                    y.write((x * a + b).max(0.0));
+                });
+            } else {
+                it.for_each(|((y, &x), (&a, &b))| {
+                    y.write(x * a + b);
+                });
             }
-        });
-    y
+        }
+    })
 }
 
-/// Backward of [`bn_forward`] given its input `x`, output `y` and the output gradient `dy`:
-/// writes `dx` (`N × C`) and returns `(dγ, dβ)`. `inv = 1 / sqrt(var + eps)`; in training
-/// the gradient flows through the batch statistics too.
-#[allow(clippy::too_many_arguments)]
+/// Parameters of [`bn_backward`]: the statistics and affine parameters the forward used.
+pub(crate) struct BnParams<'a> {
+    pub mean: &'a [f32],
+    pub var: &'a [f32],
+    pub eps: f32,
+    pub gamma: &'a [f32],
+    pub beta: &'a [f32],
+    pub train: bool,
+    pub relu: bool,
+}
+
+/// Backward of [`bn_forward`] from its input `x` and the output gradient `dy`: writes every
+/// element of `dx` (`N × C`) and returns `(dγ, dβ)`; in training the gradient flows through the batch
+/// statistics too. The ReLU mask `y > 0` is recomputed from `x` with the forward's affine
+/// form (the same expression, so the same mask), so the output is never read: two passes
+/// over two `N × C` arrays (sums, then `dx`) instead of three arrays.
 pub(crate) fn bn_backward(
     x: &[f32],
-    y: &[f32],
     dy: &[f32],
     c: usize,
-    mean: &[f32],
-    inv: &[f32],
-    gamma: &[f32],
-    train: bool,
-    relu: bool,
-    dx: &mut [f32],
+    p: &BnParams<'_>,
+    dx: &mut [MaybeUninit<f32>],
 ) -> (Vec<f32>, Vec<f32>) {
     let n = x.len().checked_div(c).unwrap_or(0);
-    let masked = |yv: f32, g: f32| if relu && yv <= 0.0 { 0.0 } else { g };
-    // Σ g and Σ g · x̂ per channel
+    let (scale, shift) = bn_affine(p.mean, p.var, p.eps, p.gamma, p.beta);
+    let inv: Vec<f32> = p.var.iter().map(|v| 1.0 / (v + p.eps).sqrt()).collect();
+    let (mean, inv, relu) = (&p.mean[..c], &inv[..c], p.relu);
+    let (scale, shift) = (&scale[..c], &shift[..c]);
+    // Σ g and Σ g · x̂ per channel; the ReLU passes the gradient where the forward output
+    // `x · scale + shift` was positive. Indexed loops over slices of length `c` (no bounds
+    // checks left), one version per `relu`, so they vectorise.
     let (sg, sgx) = x
         .par_chunks(ROWS * c.max(1))
-        .zip(y.par_chunks(ROWS * c.max(1)))
         .zip(dy.par_chunks(ROWS * c.max(1)))
-        .map(|((xc, yc), gc)| {
+        .map(|(xc, gc)| {
             let (mut a, mut b) = (vec![0f32; c], vec![0f32; c]);
-            for ((xr, yr), gr) in xc
-                .chunks_exact(c)
-                .zip(yc.chunks_exact(c))
-                .zip(gc.chunks_exact(c))
-            {
-                for ((((a, b), (&xv, &yv)), &gv), (&m, &iv)) in a
-                    .iter_mut()
-                    .zip(b.iter_mut())
-                    .zip(xr.iter().zip(yr))
-                    .zip(gr)
-                    .zip(mean.iter().zip(inv))
-                {
-                    let g = masked(yv, gv);
-                    *a += g;
-                    *b += g * ((xv - m) * iv);
+            let (a_, b_) = (&mut a[..c], &mut b[..c]);
+            for (xr, gr) in xc.chunks_exact(c).zip(gc.chunks_exact(c)) {
+                let (xr, gr) = (&xr[..c], &gr[..c]);
+                if relu {
+                    for j in 0..c {
+                        let xv = xr[j];
+                        let g = if xv * scale[j] + shift[j] > 0.0 {
+                            gr[j]
+                        } else {
+                            0.0
+                        };
+                        a_[j] += g;
+                        b_[j] += g * ((xv - mean[j]) * inv[j]);
+                    }
+                } else {
+                    for j in 0..c {
+                        let g = gr[j];
+                        a_[j] += g;
+                        b_[j] += g * ((xr[j] - mean[j]) * inv[j]);
+                    }
                 }
             }
             (widen(a), widen(b))
@@ -168,35 +194,54 @@ pub(crate) fn bn_backward(
         sg.iter().map(|&v| v as f32).collect(),
         sgx.iter().map(|&v| v as f32).collect(),
     );
-    let k: Vec<f32> = (0..c).map(|j| gamma[j] * inv[j]).collect();
+    let k: Vec<f32> = (0..c).map(|j| p.gamma[j] * inv[j]).collect();
     let sg_n: Vec<f32> = sgf.iter().map(|v| v / nf).collect();
     let sgx_n: Vec<f32> = sgxf.iter().map(|v| v / nf).collect();
+    let (k, sg_n, sgx_n) = (&k[..c], &sg_n[..c], &sgx_n[..c]);
+    let train = p.train;
     dx.par_chunks_mut(ROWS * c.max(1))
         .zip(x.par_chunks(ROWS * c.max(1)))
-        .zip(y.par_chunks(ROWS * c.max(1)))
         .zip(dy.par_chunks(ROWS * c.max(1)))
-        .for_each(|(((oc, xc), yc), gc)| {
-            for (((or, xr), yr), gr) in oc
+        .for_each(|((oc, xc), gc)| {
+            for ((or, xr), gr) in oc
                 .chunks_exact_mut(c)
                 .zip(xc.chunks_exact(c))
-                .zip(yc.chunks_exact(c))
                 .zip(gc.chunks_exact(c))
             {
-                if train {
-                    for (((((o, &xv), &yv), &gv), (&m, &iv)), (&kj, (&a, &b))) in or
-                        .iter_mut()
-                        .zip(xr)
-                        .zip(yr)
-                        .zip(gr)
-                        .zip(mean.iter().zip(inv))
-                        .zip(k.iter().zip(sg_n.iter().zip(&sgx_n)))
-                    {
-                        let xh = (xv - m) * iv;
-                        *o = kj * (masked(yv, gv) - a - xh * b);
+                let (or, xr, gr) = (&mut or[..c], &xr[..c], &gr[..c]);
+                match (train, relu) {
+                    (true, true) => {
+                        for j in 0..c {
+                            let xv = xr[j];
+                            let g = if xv * scale[j] + shift[j] > 0.0 {
+                                gr[j]
+                            } else {
+                                0.0
+                            };
+                            let xh = (xv - mean[j]) * inv[j];
+                            or[j].write(k[j] * (g - sg_n[j] - xh * sgx_n[j]));
+                        }
                     }
-                } else {
-                    for (((o, &yv), &gv), &kj) in or.iter_mut().zip(yr).zip(gr).zip(&k) {
-                        *o = kj * masked(yv, gv);
+                    (true, false) => {
+                        for j in 0..c {
+                            let xh = (xr[j] - mean[j]) * inv[j];
+                            or[j].write(k[j] * (gr[j] - sg_n[j] - xh * sgx_n[j]));
+                        }
+                    }
+                    (false, true) => {
+                        for j in 0..c {
+                            let g = if xr[j] * scale[j] + shift[j] > 0.0 {
+                                gr[j]
+                            } else {
+                                0.0
+                            };
+                            or[j].write(k[j] * g);
+                        }
+                    }
+                    (false, false) => {
+                        for j in 0..c {
+                            or[j].write(k[j] * gr[j]);
+                        }
                     }
                 }
             }
@@ -212,15 +257,6 @@ pub(crate) struct BatchNormOp {
     pub eps: f32,
     pub train: bool,
     pub relu: bool,
-}
-
-impl BatchNormOp {
-    fn inv_std(&self) -> Vec<f32> {
-        self.var
-            .iter()
-            .map(|v| 1.0 / (v + self.eps).sqrt())
-            .collect()
-    }
 }
 
 impl CustomOp3 for BatchNormOp {
@@ -259,20 +295,21 @@ impl CustomOp3 for BatchNormOp {
         &self,
         x: &Tensor,
         gamma: &Tensor,
-        _beta: &Tensor,
-        res: &Tensor,
+        beta: &Tensor,
+        _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let n = x.dim(0)?;
-        let gam = gamma.to_vec1::<f32>()?;
         let op = BatchNormBwd {
             mean: self.mean.clone(),
-            inv: self.inv_std(),
-            gamma: gam,
+            var: self.var.clone(),
+            eps: self.eps,
+            gamma: gamma.to_vec1::<f32>()?,
+            beta: beta.to_vec1::<f32>()?,
             train: self.train,
             relu: self.relu,
         };
-        let out = x.apply_op3_no_bwd(res, &grad.contiguous()?, &op)?;
+        let out = x.apply_op2_no_bwd(&grad.contiguous()?, &op)?;
         let dx = out.narrow(0, 0, n)?;
         let dgamma = out.get(n)?;
         let dbeta = out.get(n + 1)?;
@@ -280,16 +317,18 @@ impl CustomOp3 for BatchNormOp {
     }
 }
 
-/// `(x, y, dy) -> [dx; dγ; dβ]` as one `(N + 2, C)` matrix.
+/// `(x, dy) -> [dx; dγ; dβ]` as one `(N + 2, C)` matrix.
 struct BatchNormBwd {
     mean: Vec<f32>,
-    inv: Vec<f32>,
+    var: Vec<f32>,
+    eps: f32,
     gamma: Vec<f32>,
+    beta: Vec<f32>,
     train: bool,
     relu: bool,
 }
 
-impl CustomOp3 for BatchNormBwd {
+impl CustomOp2 for BatchNormBwd {
     fn name(&self) -> &'static str {
         "sparse-batch-norm-bwd"
     }
@@ -300,33 +339,31 @@ impl CustomOp3 for BatchNormBwd {
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (n, c) = nc(l1, self.name())?;
-        let (x, y, dy) = (
-            f32s(s1, l1, self.name())?,
-            f32s(s2, l2, self.name())?,
-            f32s(s3, l3, self.name())?,
-        );
-        if y.len() != n * c || dy.len() != n * c {
+        let (x, dy) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?);
+        if dy.len() != n * c
+            || [&self.mean, &self.var, &self.gamma, &self.beta]
+                .iter()
+                .any(|v| v.len() != c)
+        {
             bail!("{}: operand sizes differ", self.name())
         }
-        let mut out = vec![0f32; (n + 2) * c];
-        let (dgamma, dbeta) = bn_backward(
-            x,
-            y,
-            dy,
-            c,
-            &self.mean,
-            &self.inv,
-            &self.gamma,
-            self.train,
-            self.relu,
-            &mut out[..n * c],
-        );
-        out[n * c..(n + 1) * c].copy_from_slice(&dgamma);
-        out[(n + 1) * c..].copy_from_slice(&dbeta);
+        let mut out: Vec<f32> = Vec::with_capacity((n + 2) * c);
+        let p = BnParams {
+            mean: &self.mean,
+            var: &self.var,
+            eps: self.eps,
+            gamma: &self.gamma,
+            beta: &self.beta,
+            train: self.train,
+            relu: self.relu,
+        };
+        let (dgamma, dbeta) = bn_backward(x, dy, c, &p, &mut out.spare_capacity_mut()[..n * c]);
+        // SAFETY: `bn_backward` wrote all `n · c` elements
+        unsafe { out.set_len(n * c) };
+        out.extend_from_slice(&dgamma);
+        out.extend_from_slice(&dbeta);
         Ok((CpuStorage::F32(out), Shape::from((n + 2, c))))
     }
 }
@@ -358,19 +395,15 @@ impl CustomOp2 for AddOp {
             )
         }
         let (a, b) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?);
-        let mut y = vec![0f32; n * c];
         let relu = self.relu;
-        y.par_chunks_mut(ROWS * c.max(1))
-            .zip(
-                a.par_chunks(ROWS * c.max(1))
-                    .zip(b.par_chunks(ROWS * c.max(1))),
-            )
-            .for_each(|(yc, (ac, bc))| {
-                for ((y, a), b) in yc.iter_mut().zip(ac).zip(bc) {
-                    let v = a + b;
-                    *y = if relu { v.max(0.0) } else { v };
-                }
-            });
+        let ch = ROWS * c.max(1);
+        let y = par_written_chunks(n * c, ch, |i, yc| {
+            let r = i * ch..i * ch + yc.len();
+            for ((y, a), b) in yc.iter_mut().zip(&a[r.clone()]).zip(&b[r]) {
+                let v = a + b;
+                y.write(if relu { v.max(0.0) } else { v });
+            }
+        });
         Ok((CpuStorage::F32(y), Shape::from((n, c))))
     }
 

@@ -101,6 +101,51 @@ fn gather(dst: &mut Vec<f32>, src: &[f32], c: usize, idx: &[u32]) {
     }
 }
 
+/// An `n`-element vector whose chunks of `chunk` elements are filled in parallel by `fill`
+/// (chunk index, chunk; the chunk is zeroed first, inside the task): the output pages are
+/// first touched by the task that computes them, in cache, instead of by a separate
+/// zero-filling pass over the whole array (`vec![0.0; n]` memsets reused heap memory).
+pub(crate) fn par_zeroed_chunks<S: Send>(
+    n: usize,
+    chunk: usize,
+    init: impl Fn() -> S + Sync + Send,
+    fill: impl Fn(&mut S, usize, &mut [f32]) + Sync + Send,
+) -> Vec<f32> {
+    let mut v: Vec<f32> = Vec::with_capacity(n);
+    v.spare_capacity_mut()[..n]
+        .par_chunks_mut(chunk.max(1))
+        .enumerate()
+        .for_each_init(init, |st, (i, c)| {
+            for e in c.iter_mut() {
+                e.write(0.0);
+            }
+            // SAFETY: every element of `c` was initialised just above
+            let c =
+                unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len()) };
+            fill(st, i, c);
+        });
+    // SAFETY: the chunks cover `0..n` and each was initialised
+    unsafe { v.set_len(n) };
+    v
+}
+
+/// An `n`-element vector whose chunks of `chunk` elements are written in parallel by
+/// `write(chunk index, chunk)`, which must write every element (no zero-filling pass).
+pub(crate) fn par_written_chunks(
+    n: usize,
+    chunk: usize,
+    write: impl Fn(usize, &mut [std::mem::MaybeUninit<f32>]) + Sync + Send,
+) -> Vec<f32> {
+    let mut v: Vec<f32> = Vec::with_capacity(n);
+    v.spare_capacity_mut()[..n]
+        .par_chunks_mut(chunk.max(1))
+        .enumerate()
+        .for_each(|(i, c)| write(i, c));
+    // SAFETY: the chunks cover `0..n` and `write` initialises every element of its chunk
+    unsafe { v.set_len(n) };
+    v
+}
+
 /// Output rows per task: enough tasks for load balance, blocks small enough to stay in cache;
 /// a multiple of [`BUCKET_ROWS`] (the granularity of the rule book's row index).
 fn block_rows(n_out: usize, cout: usize) -> usize {
@@ -265,9 +310,8 @@ pub(crate) fn conv_rules(
     transpose_w: bool,
 ) -> Vec<f32> {
     let n_out = rb.n_out;
-    let mut y = vec![0f32; n_out * cout];
     if n_out == 0 || cout == 0 {
-        return y;
+        return vec![0f32; n_out * cout];
     }
     let wk = cin * cout;
     let direct = cout.is_multiple_of(16);
@@ -286,9 +330,11 @@ pub(crate) fn conv_rules(
         (w, cout, 1)
     };
     let bs = block_rows(n_out, cout);
-    y.par_chunks_mut(bs * cout).enumerate().for_each_init(
+    par_zeroed_chunks(
+        n_out * cout,
+        bs * cout,
         || (Vec::<f32>::new(), Vec::<f32>::new()),
-        |(ga, gc), (bi, yb)| {
+        |(ga, gc), bi, yb| {
             let lo = bi * bs;
             let rows = yb.len() / cout;
             let hi = lo + rows;
@@ -344,8 +390,7 @@ pub(crate) fn conv_rules(
                 }
             }
         },
-    );
-    y
+    )
 }
 
 /// Weight-gradient register tile: `part[ci0 + r, col0 ..] += Σ_pairs x[i, ci0 + r] · dy[o, col0 ..]`

@@ -1,7 +1,7 @@
 //! The sparse convolution as candle custom ops: forward, input gradient and weight gradient,
 //! all carrying the same `Arc<KernelMap>`.
 
-use crate::eltwise::{bn_backward, bn_forward, with_f32};
+use crate::eltwise::{bn_backward, bn_forward, with_f32, BnParams};
 use crate::kernel::{conv_rules, conv_weight_grad};
 use crate::kmap::{KernelMap, RuleBook};
 use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
@@ -308,27 +308,29 @@ impl CustomOp3 for ConvBnOp {
         x: &Tensor,
         w: &Tensor,
         gb: &Tensor,
-        res: &Tensor,
+        _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (f, b) = rules(&self.map, Dir::Conv);
         let (ci, co) = check_w(self.name(), w.dims(), f.kvol)?;
-        let gamma = gb.get(0)?.to_vec1::<f32>()?;
-        let inv: Vec<f32> = self
-            .var
-            .iter()
-            .map(|v| 1.0 / (v + self.eps).sqrt())
-            .collect();
-        let mut dz = vec![0f32; f.n_out * co];
+        let gb_v = gb.flatten_all()?.to_vec1::<f32>()?;
+        let p = BnParams {
+            mean: &self.mean,
+            var: &self.var,
+            eps: self.eps,
+            gamma: &gb_v[..co],
+            beta: &gb_v[co..],
+            train: self.train,
+            relu: self.relu,
+        };
+        let mut dz: Vec<f32> = Vec::with_capacity(f.n_out * co);
         let (dgamma, dbeta) = with_f32(&self.z, |z| {
-            with_f32(res, |y| {
-                with_f32(grad, |g| {
-                    bn_backward(
-                        z, y, g, co, &self.mean, &inv, &gamma, self.train, self.relu, &mut dz,
-                    )
-                })
+            with_f32(grad, |g| {
+                bn_backward(z, g, co, &p, &mut dz.spare_capacity_mut()[..f.n_out * co])
             })
-        })???;
+        })??;
+        // SAFETY: `bn_backward` wrote all `n_out · c_out` elements
+        unsafe { dz.set_len(f.n_out * co) };
         let dev = x.device();
         let dx = if x.track_op() {
             let d = with_f32(w, |wd| conv_rules(b, &dz, co, wd, ci, true))?;
