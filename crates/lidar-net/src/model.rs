@@ -223,19 +223,17 @@ impl BasicBlock {
     }
 
     fn forward_t(&self, x: &SparseTensor, train: bool) -> Result<SparseTensor> {
-        let out = self
-            .norm1
-            .forward_t(&self.conv1.forward(x)?, train)?
-            .relu()?;
-        let mut out = self.norm2.forward_t(&self.conv2.forward(&out)?, train)?;
+        // conv + batch norm (+ ReLU) pairs are single fused autograd nodes
+        let out = self.conv1.forward_bn_relu_t(x, &self.norm1, train)?;
+        let mut out = self.conv2.forward_bn_t(&out, &self.norm2, train)?;
         if let Some(eca) = &self.eca {
             out = eca.forward(&out)?;
         }
         let residual = match &self.downsample {
-            Some((c, n)) => n.forward_t(&c.forward(x)?, train)?,
+            Some((c, n)) => c.forward_bn_t(x, n, train)?,
             None => x.clone(),
         };
-        Ok(out.add(&residual)?.relu()?)
+        Ok(out.add_relu(&residual)?)
     }
 }
 
@@ -352,13 +350,10 @@ impl MinkLoc {
     pub fn features_t(&self, batch: &MinkLocBatch, train: bool) -> Result<SparseTensor> {
         let ones = Tensor::ones((batch.voxels(), 1), DType::F32, &Device::Cpu)?;
         let x = SparseTensor::new(batch.coords.clone(), ones)?;
-        let mut x = self
-            .bn0
-            .forward_t(&self.conv0.forward(&x)?, train)?
-            .relu()?;
+        let mut x = self.conv0.forward_bn_relu_t(&x, &self.bn0, train)?;
         let mut maps = Vec::with_capacity(self.levels.len());
         for (c, n, b) in &self.levels {
-            x = n.forward_t(&c.forward(&x)?, train)?.relu()?;
+            x = c.forward_bn_relu_t(&x, n, train)?;
             x = b.forward_t(&x, train)?;
             maps.push(x.clone());
         }
