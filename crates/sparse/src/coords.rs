@@ -370,8 +370,10 @@ impl CoordinateSet {
         if stride == 1 {
             return Ok(self.clone());
         }
-        let mut children = self.children.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(c) = children.get(&stride) {
+        // the lock is never held across the parallel build below: a rayon worker waiting in
+        // that build may run a sibling task that asks this set for the same child (a
+        // deadlock on a non-reentrant lock); two callers may both build, the first insert wins
+        if let Some(c) = self.lock_children().get(&stride) {
             return Ok(c.clone());
         }
         let s = stride as i32;
@@ -403,8 +405,11 @@ impl CoordinateSet {
             rows,
             true,
         ));
-        children.insert(stride, child.clone());
-        Ok(child)
+        Ok(self.lock_children().entry(stride).or_insert(child).clone())
+    }
+
+    fn lock_children(&self) -> std::sync::MutexGuard<'_, HashMap<usize, Arc<CoordinateSet>>> {
+        self.children.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// The kernel map (rule book) of a convolution reading this set and writing `output`,
@@ -437,21 +442,33 @@ impl CoordinateSet {
             });
         }
         let key = (kernel, stride, Arc::as_ptr(output) as usize);
-        let mut maps = self.maps.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some((w, m)) = maps.get(&key) {
-            if w.upgrade().is_some_and(|o| Arc::ptr_eq(&o, output)) {
-                return Ok(m.clone());
-            }
+        let cached = |maps: &HashMap<MapKey, MapEntry>| {
+            maps.get(&key)
+                .filter(|(w, _)| w.upgrade().is_some_and(|o| Arc::ptr_eq(&o, output)))
+                .map(|(_, m)| m.clone())
+        };
+        if let Some(m) = cached(&self.lock_maps()) {
+            return Ok(m);
         }
+        // built without the lock (see `downsample`); the first insert wins, so every caller
+        // shares one map
         let same = Arc::ptr_eq(self, output);
         let m = Arc::new(build_kernel_map(self, output, kernel, stride, same));
+        let mut maps = self.lock_maps();
+        if let Some(first) = cached(&maps) {
+            return Ok(first);
+        }
         maps.insert(key, (Arc::downgrade(output), m.clone()));
         Ok(m)
     }
 
+    fn lock_maps(&self) -> std::sync::MutexGuard<'_, HashMap<MapKey, MapEntry>> {
+        self.maps.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     /// Number of kernel maps cached in this set (for tests and diagnostics).
     pub fn cached_kernel_maps(&self) -> usize {
-        self.maps.lock().unwrap_or_else(|p| p.into_inner()).len()
+        self.lock_maps().len()
     }
 }
 

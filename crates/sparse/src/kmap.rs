@@ -190,8 +190,18 @@ impl KernelMap {
         &self.fwd
     }
     /// Pairs grouped by input row.
+    ///
+    /// Built (in parallel) outside the `OnceLock`'s initialiser: callers reach this from
+    /// inside rayon tasks, and a worker blocked in `get_or_init` could steal a task waiting
+    /// on the same lock (the deadlock of the bucket index). Two callers may both build; the
+    /// first stored copy is the one everybody uses.
     pub fn backward_rules(&self) -> &RuleBook {
-        self.bwd.get_or_init(|| self.fwd.transposed(self.mirror))
+        if let Some(b) = self.bwd.get() {
+            return b;
+        }
+        let built = self.fwd.transposed(self.mirror);
+        let _ = self.bwd.set(built);
+        self.bwd.get().unwrap_or_else(|| unreachable!("set above"))
     }
     /// All (input, output) pairs, the implicit identity offset included: the FLOPs of one
     /// forward pass are `2 · pairs · c_in · c_out`.
