@@ -251,8 +251,33 @@ fn pairs_direct(
     ins: &[u32],
     outs: &[u32],
 ) {
+    pairs_direct_with(simd(), yb, lo, x, cin, w, cout, ins, outs);
+}
+
+/// Whether the explicit AVX-512 tiles can run here.
+fn simd() -> bool {
     #[cfg(target_arch = "x86_64")]
-    if avx512::available() {
+    return avx512::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// [`pairs_direct`] with the AVX-512 tiles (`fast`, which must only be set where
+/// [`simd`] holds) or the portable ones.
+#[allow(clippy::too_many_arguments)]
+fn pairs_direct_with(
+    fast: bool,
+    yb: &mut [f32],
+    lo: usize,
+    x: &[f32],
+    cin: usize,
+    w: &[f32],
+    cout: usize,
+    ins: &[u32],
+    outs: &[u32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if fast && avx512::available() {
         let mut col0 = 0;
         while col0 < cout {
             // SAFETY: AVX-512F is available (checked above); the rest is checked inside.
@@ -268,6 +293,7 @@ fn pairs_direct(
         }
         return;
     }
+    let _ = fast;
     let mut col0 = 0;
     while col0 < cout {
         match (cout - col0) / 16 {
@@ -447,10 +473,23 @@ fn wgrad_direct(
     ins: &[u32],
     outs: &[u32],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    let fast = avx512::available();
-    #[cfg(not(target_arch = "x86_64"))]
-    let fast = false;
+    wgrad_direct_with(simd(), part, x, cin, dy, cout, ins, outs);
+}
+
+/// [`wgrad_direct`] with the AVX-512 tiles (`fast`, only where [`simd`] holds) or the
+/// portable ones.
+#[allow(clippy::too_many_arguments)]
+fn wgrad_direct_with(
+    fast: bool,
+    part: &mut [f32],
+    x: &[f32],
+    cin: usize,
+    dy: &[f32],
+    cout: usize,
+    ins: &[u32],
+    outs: &[u32],
+) {
+    let fast = fast && simd();
     let mut ci0 = 0;
     while ci0 < cin {
         let left = cin - ci0;
@@ -815,6 +854,78 @@ mod avx512 {
                 for (t, v) in a.iter().enumerate() {
                     let d = pp.add(16 * t);
                     _mm512_storeu_ps(d, _mm512_add_ps(_mm512_loadu_ps(d), *v));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic values in [-1, 1).
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// The portable register tiles (what runs on CPUs without AVX-512F, forced here) and,
+    /// where available, the AVX-512 ones, against a scalar reference for the gather-FMA-scatter
+    /// and the weight gradient, over every tile shape (`cout` 16–128: 1–4 vectors and the
+    /// 64-column split; `cin` 1–13: 8-, 4- and 1-channel groups; pair counts not a multiple of
+    /// the tile's rows).
+    #[test]
+    fn portable_and_simd_tiles_match_a_scalar_reference() {
+        let (n_in, n_out) = (37usize, 29usize);
+        for cout in [16usize, 32, 48, 64, 96, 128] {
+            for cin in [1usize, 3, 4, 5, 8, 13] {
+                let x = values(n_in * cin, (cin * 1000 + cout) as u64);
+                let w = values(cin * cout, (cin * 7 + cout) as u64);
+                let dy = values(n_out * cout, (cin + cout * 11) as u64);
+                // 23 pairs, output rows sorted and unique (one offset of a rule book)
+                let outs: Vec<u32> = (0..23u32).map(|p| p + (p / 4)).collect();
+                let ins: Vec<u32> = (0..23u32).map(|p| (p * 5 + 3) % n_in as u32).collect();
+                let mut y_ref = vec![0f32; n_out * cout];
+                let mut dw_ref = vec![0f32; cin * cout];
+                for (&i, &o) in ins.iter().zip(&outs) {
+                    let (i, o) = (i as usize, o as usize);
+                    for ci in 0..cin {
+                        for co in 0..cout {
+                            y_ref[o * cout + co] += x[i * cin + ci] * w[ci * cout + co];
+                            dw_ref[ci * cout + co] += x[i * cin + ci] * dy[o * cout + co];
+                        }
+                    }
+                }
+                for fast in [false, true] {
+                    if fast && !simd() {
+                        continue;
+                    }
+                    let mut y = vec![0f32; n_out * cout];
+                    pairs_direct_with(fast, &mut y, 0, &x, cin, &w, cout, &ins, &outs);
+                    let mut dw = vec![0f32; cin * cout];
+                    wgrad_direct_with(fast, &mut dw, &x, cin, &dy, cout, &ins, &outs);
+                    for (what, got, want) in
+                        [("forward", &y, &y_ref), ("weight grad", &dw, &dw_ref)]
+                    {
+                        let err = got
+                            .iter()
+                            .zip(want.iter())
+                            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                        assert!(
+                            err < 1e-4,
+                            "{what} cin {cin} cout {cout} simd {fast}: max error {err}"
+                        );
+                    }
                 }
             }
         }
