@@ -12,7 +12,8 @@
 Usage (2 threads, like the Rust bench on this 2-core machine):
     OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 MKL_NUM_THREADS=2 python retrieval_peers.py
 faiss uses OMP_NUM_THREADS threads (2 when unset).
-Prints one JSON object per line: {"name": ..., "seconds": median}.
+Prints one JSON object per line: {"name": ..., "seconds": median wall time, "cpu_seconds":
+median process CPU time (all threads) of the same calls}.
 """
 import json
 import os
@@ -26,14 +27,16 @@ RINGS, SECTORS, CANDIDATES, TOP_N = 40, 120, 50, 25
 
 
 def med(f, n=5, w=1):
+    """(median wall seconds, median process CPU seconds) of n calls after w warm-up calls."""
     for _ in range(w):
         f()
-    t = []
+    t, c = [], []
     for _ in range(n):
-        s = time.perf_counter()
+        s, sc = time.perf_counter(), time.process_time()
         f()
         t.append(time.perf_counter() - s)
-    return statistics.median(t)
+        c.append(time.process_time() - sc)
+    return statistics.median(t), statistics.median(c)
 
 
 def random_grids(rng, n):
@@ -99,7 +102,8 @@ def main():
             idx.add(xb)
             idx.search(xq, 25)
 
-        results.append({"name": "faiss_flat_l2_6000x6000x256_k25", "seconds": med(search, n=5, w=1),
+        wall, cpu = med(search, n=5, w=1)
+        results.append({"name": "faiss_flat_l2_6000x6000x256_k25", "seconds": wall, "cpu_seconds": cpu,
                         "version": faiss.__version__, "threads": threads})
     except ImportError:
         if which != "scancontext":
@@ -110,7 +114,8 @@ def main():
         return
 
     map_g, query_g = random_grids(rng, 2000), random_grids(rng, 2000)
-    results.append({"name": "numpy_scancontext_2000x2000", "seconds": med(lambda: scancontext(map_g, query_g), n=3, w=1),
+    wall, cpu = med(lambda: scancontext(map_g, query_g), n=3, w=1)
+    results.append({"name": "numpy_scancontext_2000x2000", "seconds": wall, "cpu_seconds": cpu,
                     "version": np.__version__})
     for r in results:
         print(json.dumps(r))
