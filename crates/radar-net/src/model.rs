@@ -592,8 +592,9 @@ impl RadarLoc {
     }
 
     /// Train-mode descriptors with the trunk as two fused autograd nodes
-    /// ([`kernels::train_chain`]: conv0 + blocks 1–3, then block 4), the FPN head as
-    /// candle ops, GeM as a third node ([`kernels::gem_pool`]). Same result, gradients and
+    /// ([`kernels::train_chain`]: conv0 + blocks 1–3, then block 4), the FPN head's
+    /// convolutions as custom ops with the bias and lateral add as one node
+    /// ([`kernels::add_bias_add`]), GeM as one node ([`kernels::gem_pool`]). Same result, gradients and
     /// running-statistics update as `forward_graph_t(x, true)` up to rounding; taken by `forward_t(x, true)` for the
     /// published variant with the custom kernels on CPU (f32/f64).
     pub fn forward_train_fused(&self, x: &Tensor) -> Result<Tensor> {
@@ -620,8 +621,7 @@ impl RadarLoc {
         let b4 = self.chain(&b3, false, &self.blocks[3..])?;
         let z = self.lateral4.forward(&b4)?;
         let z = kernels::conv_transpose_k_eq_s(&z, &self.tconv_weight)?;
-        let z = z.broadcast_add(&self.tconv_bias.reshape((1, (), 1, 1))?)?;
-        let fpn = (z + self.lateral3.forward(&b3)?)?;
+        let fpn = kernels::add_bias_add(&z, &self.tconv_bias, &self.lateral3.forward(&b3)?)?;
         Ok(kernels::gem_pool(&fpn, &self.pooling.p, self.pooling.eps)?)
     }
 

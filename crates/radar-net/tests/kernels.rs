@@ -411,6 +411,36 @@ fn gem_pool_matches_candle_ops_forward_and_backward() -> Result<()> {
     Ok(())
 }
 
+#[test]
+fn add_bias_add_matches_candle_ops_forward_and_backward() -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    for dims in [[1usize, 3usize, 1usize, 5usize], [2, 4, 3, 7]] {
+        let a = Var::from_tensor(&randn(&mut rng, &dims, DType::F64)?)?;
+        let b = Var::from_tensor(&randn(&mut rng, &dims, DType::F64)?)?;
+        let bias = Var::from_tensor(&randn(&mut rng, &[dims[1]], DType::F64)?)?;
+        let y = kernels::add_bias_add(a.as_tensor(), bias.as_tensor(), b.as_tensor())?;
+        let ys = (a
+            .as_tensor()
+            .broadcast_add(&bias.as_tensor().reshape((1, (), 1, 1))?)?
+            + b.as_tensor())?;
+        anyhow::ensure!(
+            rel_to_max(&y, &ys)? <= 1e-15,
+            "add-bias-add {dims:?}: forward"
+        );
+        let g = randn(&mut rng, &dims, DType::F64)?;
+        let ga = (&y * &g)?.sum_all()?.backward()?;
+        let gs = (&ys * &g)?.sum_all()?.backward()?;
+        for (name, v) in [("a", &a), ("bias", &bias), ("b", &b)] {
+            let r = rel_to_max(
+                ga.get(v.as_tensor()).expect("fused gradient"),
+                gs.get(v.as_tensor()).expect("graph gradient"),
+            )?;
+            anyhow::ensure!(r <= 1e-14, "add-bias-add {dims:?}: d{name} {r:.2e}");
+        }
+    }
+    Ok(())
+}
+
 /// Batch norm (+ ReLU) with stock candle ops, PyTorch semantics.
 fn bn_stock(
     x: &Tensor,

@@ -1,5 +1,6 @@
 //! Fused residual `relu(a + b)` with its backward (the ReLU mask applied once, shared by
-//! both inputs), replacing candle's add, relu and the relu backward's compare + cast + mul.
+//! both inputs), replacing candle's add, relu and the relu backward's compare + cast + mul;
+//! the FPN head's `a + bias + b` in one pass ([`add_bias_add`]).
 
 use super::conv::{dispatch2, slice};
 use super::scratch::for_chunks_mut;
@@ -100,4 +101,126 @@ impl CustomOp2 for ReluMask {
 /// `relu(a + b)` for two tensors of one shape (f32/f64, CPU), differentiable.
 pub fn add_relu_fused(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     a.contiguous()?.apply_op2(&b.contiguous()?, AddRelu)
+}
+
+/// `a + bias[c] + b` for `a`, `b` of one shape `(B, C, H, W)` and `bias (C)`: the FPN
+/// head's transposed-conv bias and lateral add in one pass; its backward hands the output
+/// gradient to both maps and the per-channel sums to the bias.
+struct AddBiasAdd;
+
+fn bias_add2<T: WithDType>(a: &[T], bias: &[T], b: &[T], hw: usize) -> Vec<T> {
+    let mut y = vec![T::from_f64(0.0); a.len()];
+    let c = bias.len();
+    for_chunks_mut(&mut y, hw, |i, y| {
+        let (a, b, t) = (&a[i * hw..], &b[i * hw..], bias[i % c]);
+        for (o, (&u, &v)) in y.iter_mut().zip(a.iter().zip(b)) {
+            *o = u + t + v;
+        }
+    });
+    y
+}
+
+/// Per-channel sums of `g (B, C, H·W)`, in f64.
+fn channel_sums<T: WithDType>(g: &[T], c: usize, hw: usize) -> Vec<T> {
+    let mut s = vec![0f64; c];
+    for (i, plane) in g.chunks_exact(hw).enumerate() {
+        s[i % c] += plane.iter().map(|v| v.to_f64()).sum::<f64>();
+    }
+    s.into_iter().map(T::from_f64).collect()
+}
+
+fn dims_bchw(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
+    match *l.dims() {
+        [b, c, h, w] => Ok((b, c, h * w)),
+        ref d => bail!("{op}: expected a (B, C, H, W) tensor, got {d:?}"),
+    }
+}
+
+impl candle_core::CustomOp3 for AddBiasAdd {
+    fn name(&self) -> &'static str {
+        "add-bias-add"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let n = self.name();
+        let (_, c, hw) = dims_bchw(l1, n)?;
+        if l1.shape() != l3.shape() || l2.dims() != [c] {
+            bail!(
+                "{n}: maps {:?} / {:?} and bias {:?} do not line up",
+                l1.shape(),
+                l3.shape(),
+                l2.shape()
+            )
+        }
+        let out = match (s1, s2, s3) {
+            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(
+                bias_add2(slice(s1, l1, n)?, slice(s2, l2, n)?, slice(s3, l3, n)?, hw),
+            ),
+            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(
+                bias_add2(slice(s1, l1, n)?, slice(s2, l2, n)?, slice(s3, l3, n)?, hw),
+            ),
+            _ => bail!(
+                "{n}: only f32 or f64 operands of one dtype are supported, got {:?}, {:?}, {:?}",
+                s1.dtype(),
+                s2.dtype(),
+                s3.dtype()
+            ),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        a: &Tensor,
+        bias: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let dbias = if bias.track_op() {
+            let n = self.name();
+            let (_, c, hw) = dims_bchw(grad.layout(), n)?;
+            let (gs, gl) = grad.storage_and_layout();
+            let candle_core::Storage::Cpu(gs) = &*gs else {
+                bail!("{n}: CPU tensors only")
+            };
+            let t = match gs {
+                CpuStorage::F32(_) => Tensor::from_vec(
+                    channel_sums(slice::<f32>(gs, gl, n)?, c, hw),
+                    c,
+                    grad.device(),
+                )?,
+                CpuStorage::F64(_) => Tensor::from_vec(
+                    channel_sums(slice::<f64>(gs, gl, n)?, c, hw),
+                    c,
+                    grad.device(),
+                )?,
+                o => bail!("{n}: unsupported dtype {:?}", o.dtype()),
+            };
+            Some(t)
+        } else {
+            None
+        };
+        Ok((
+            a.track_op().then(|| grad.clone()),
+            dbias,
+            b.track_op().then(|| grad.clone()),
+        ))
+    }
+}
+
+/// `a + bias.reshape(1, C, 1, 1) + b` for `a`, `b` of one shape `(B, C, H, W)` and `bias
+/// (C)` (f32/f64, CPU), differentiable in all three.
+pub fn add_bias_add(a: &Tensor, bias: &Tensor, b: &Tensor) -> Result<Tensor> {
+    a.contiguous()?
+        .apply_op3(&bias.contiguous()?, &b.contiguous()?, AddBiasAdd)
 }

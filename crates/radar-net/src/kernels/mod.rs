@@ -15,7 +15,7 @@ pub use conv::{
     cyl_conv2d, cyl_conv2d_bwd_input, cyl_conv2d_bwd_input_pair, cyl_conv2d_bwd_input_with,
     cyl_conv2d_bwd_weight, cyl_conv2d_with, ConvAlgo, CylConvGeom,
 };
-pub use eltwise::add_relu_fused;
+pub use eltwise::{add_bias_add, add_relu_fused};
 pub use gem::gem_pool;
 pub use tconv::{conv_transpose_k_eq_s, TConvGeom};
 pub use train::{pack_len, train_chain, BnStats, ConvSpec, Unit};
