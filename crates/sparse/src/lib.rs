@@ -31,6 +31,12 @@
 //!   - [`SparseBatchNorm::new`]`(c, vb)` + `forward_t(&x, train)`: momentum 0.1, eps 1e-5;
 //!     `weight`, `bias`, buffers `running_mean`, `running_var` in the VarMap;
 //!     `forward_relu_t` fuses the following ReLU.
+//!   - [`SparseConv3d::forward_bn_t`]`(&x, &bn, train)` / `forward_bn_relu_t`: the conv and
+//!     its batch norm (+ ReLU) as *one* autograd node — same values and gradients as the two
+//!     calls, but candle never zero-fills and accumulates a gradient tensor for the conv
+//!     output (candle's backprop does `zeros_like` + `add` for every node's gradient), and
+//!     the node's backward feeds the batch-norm backward straight into the conv's input and
+//!     weight gradients.
 //! - Pooling per sample, all `(B, C)`: [`global_avg_pool`], [`global_max_pool`],
 //!   [`gem_pool`]`(x, p, eps)` (`p` a 1-element tensor); [`broadcast_mul`]`(x, (B, C))` for
 //!   ECA channel attention.
@@ -71,7 +77,21 @@
 //! per block of output rows over all offsets (the block's `dy` rows stay in cache; one
 //! private gradient per thread, summed at the end), otherwise per offset over pair chunks
 //! (one partial per chunk, summed per offset). Batch norm (+ ReLU), add (+ ReLU) and ReLU are fused custom ops
-//! too, so a network's hot path avoids chains of candle element-wise ops. f32 only, CPU only.
+//! too, so a network's hot path avoids chains of candle element-wise ops; the batch-norm
+//! backward recomputes the ReLU mask from its input (two arrays read, not three). Outputs are
+//! not zero-filled in a separate pass: conv outputs are zeroed block by block inside the task
+//! that accumulates into the block (in cache), element-wise outputs are written directly.
+//! f32 only, CPU only.
+//!
+//! # Caches and rayon
+//!
+//! The caches of a [`CoordinateSet`] (coarser sets, kernel maps) and of a [`KernelMap`] (its
+//! backward rule book, its bucket index) may be reached from inside rayon tasks (e.g. a
+//! caller building several batches in parallel). No lock or `OnceLock` initialiser is held
+//! across parallel work: a worker waiting inside a parallel build can run a sibling task that
+//! asks for the same entry, which would deadlock on a non-reentrant lock. The parallel builds
+//! run outside the locks (two callers may both build; the first insert wins, so every caller
+//! shares one map); the bucket index, built under its `OnceLock`, is built sequentially.
 //!
 //! Speed against spconv 2.3.8 (CPU) on the peers' scans: `benches/sparse_conv.rs`, figures in
 //! the project's `BENCHMARKS.md`.
