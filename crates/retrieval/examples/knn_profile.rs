@@ -1,5 +1,5 @@
 //! `cargo run --release -p radarloc-retrieval --example knn_profile -- [ROUNDS [QUERY_BLOCK
-//! MAP_BLOCK [KERNEL [EXTRA_CANDIDATES [AMX_EXTRA_CANDIDATES]]]]]`: the kNN benchmark's workload (6 000 queries × 6 000 × 256-d
+//! MAP_BLOCK [KERNEL [EXTRA_CANDIDATES]]]]`: the kNN benchmark's workload (6 000 queries × 6 000 × 256-d
 //! N(0, 1), k = 25, index build included) in a loop, for `perf record`, block-size and
 //! kernel trials (`KERNEL` = `auto` | `avx512` | `portable`, or `ab` to alternate
 //! `avx512` and `auto` round by round); prints the wall and process CPU time (all threads, from
@@ -60,7 +60,6 @@ fn main() -> anyhow::Result<()> {
                 query_block: arg(2, defaults.query_block)?,
                 map_block: arg(3, defaults.map_block)?,
                 extra_candidates: arg(5, defaults.extra_candidates)?,
-                amx_extra_candidates: arg(6, defaults.amx_extra_candidates)?,
                 kernel,
             };
             let (t, cpu) = (std::time::Instant::now(), process_cpu_s());

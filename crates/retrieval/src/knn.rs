@@ -142,12 +142,9 @@ pub struct KnnConfig {
     /// in L2 while every query group of a block passes over them).
     pub map_block: usize,
     /// Extra candidates kept per query beyond `k` before the exact re-ranking (f32
-    /// kernels).
+    /// kernels; the AMX kernel keeps every row within its error bound of the running
+    /// k-th value instead, however many).
     pub extra_candidates: usize,
-    /// The same for the AMX kernel, whose bf16 values have a wider error bound, so more
-    /// map rows lie within reach of the k-th candidate (too few only costs speed: a query
-    /// whose list cannot prove that it holds the true top k is scanned exactly).
-    pub amx_extra_candidates: usize,
     /// Which candidate search runs.
     pub kernel: KnnKernel,
 }
@@ -176,7 +173,6 @@ impl Default for KnnConfig {
             query_block: 128,
             map_block: 2048,
             extra_candidates: 16,
-            amx_extra_candidates: 64,
             kernel: KnnKernel::Auto,
         }
     }
@@ -340,12 +336,7 @@ impl DescriptorIndex {
     pub fn search(&self, queries: &Descriptors, k: usize) -> Result<Neighbours> {
         let dim = check_dims(&self.map, queries, k)?;
         let k = k.min(self.map.len());
-        let extra = match self.layout {
-            #[cfg(target_arch = "x86_64")]
-            MapLayout::Amx(_) => self.config.amx_extra_candidates,
-            _ => self.config.extra_candidates,
-        };
-        let capacity = (k + extra).min(self.map.len());
+        let capacity = (k + self.config.extra_candidates).min(self.map.len());
         let qb = match self.layout {
             MapLayout::Transposed(_) => self.config.query_block,
             // Whole groups of the fused kernel.
@@ -383,7 +374,20 @@ impl DescriptorIndex {
     ) -> (Vec<usize>, Vec<f32>) {
         let nq = block.len() / dim;
         let q_norms: Vec<f32> = block.chunks_exact(dim).map(sum_of_squares::<f32>).collect();
-        let mut tops: Vec<TopCandidates> = (0..nq).map(|_| TopCandidates::new(capacity)).collect();
+        let mut tops: Vec<TopCandidates> = match self.layout {
+            // The bf16 values' bound is wide: keep every row that may still be in the top
+            // k (within twice the bound of the running k-th value), so that no query ever
+            // needs the exact scan.
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Amx(_) => q_norms
+                .iter()
+                .map(|&n| {
+                    let bound = amx::value_error_bound(dim, f64::from(n).sqrt(), self.max_norm);
+                    TopCandidates::within_reach(k, 2.0 * bound)
+                })
+                .collect(),
+            _ => (0..nq).map(|_| TopCandidates::new(capacity)).collect(),
+        };
         let mb = self.config.map_block;
         match &self.layout {
             MapLayout::Transposed(blocks_t) => {
@@ -427,6 +431,7 @@ impl DescriptorIndex {
         let mut pairs: Vec<(usize, usize)> = Vec::new(); // (map index, query in block)
         for (qi, top) in tops.into_iter().enumerate() {
             let query = &block[qi * dim..(qi + 1) * dim];
+            let within_reach = top.slack.is_some();
             let candidates = top.into_sorted(); // ascending approx
                                                 // Rounding-error bound of the f32 form relative to the exact distance (dot
                                                 // products and norms, in any summation order: γ_d (‖q‖ + ‖m‖)², plus the three
@@ -445,8 +450,9 @@ impl DescriptorIndex {
             let reach = f64::from(candidates[k - 1].0) + 2.0 * bound;
             let last = f64::from(candidates[candidates.len() - 1].0);
             // If the list does not reach beyond that, a neighbour may have been cut: scan
-            // exactly. (When the list holds the whole map nothing was cut.)
-            let exact_needed = candidates.len() < self.map.len() && last <= reach;
+            // exactly. (When the list holds the whole map nothing was cut; a list kept
+            // within reach holds every row within reach of its k-th value.)
+            let exact_needed = !within_reach && candidates.len() < self.map.len() && last <= reach;
             if exact_needed {
                 ranked.push(exact_top_k(&self.map, query, k));
             } else {
@@ -684,17 +690,29 @@ fn neg2_dot_products(
 /// threshold drops quickly (each cut roughly halves the share of map rows that pass it).
 const BUFFER_FACTOR: usize = 2;
 
+/// Room beyond `k` of a [`TopCandidates::within_reach`] buffer before its first cut.
+const REACH_ROOM: usize = 32;
+
 /// The `capacity` smallest approximate distances of one query seen so far. Values below
 /// the running threshold are appended; when the buffer reaches [`BUFFER_FACTOR`] times the
 /// capacity it is cut back to the capacity with a selection, which lowers the threshold.
 /// Amortised O(1) per map row: the row is compared with the threshold 16 lanes at a time and
 /// only the lanes below it are visited.
+///
+/// Built with [`TopCandidates::within_reach`] it keeps instead every value below (k-th
+/// smallest value so far + `slack`), however many: a cut selects the k-th value, sets the
+/// threshold there + `slack` and drops what lies at or above it.
 #[derive(Debug)]
 struct TopCandidates {
     /// [`candidate_key`]s: sorting them sorts by (approximate value, index).
     buf: Vec<u64>,
     threshold: f32,
+    /// Values kept by a cut (`k` when within reach).
     capacity: usize,
+    /// Buffer length that triggers a cut.
+    trigger: usize,
+    /// Within-reach mode: the slack above the running k-th value.
+    slack: Option<f64>,
 }
 
 impl TopCandidates {
@@ -703,6 +721,24 @@ impl TopCandidates {
             buf: Vec::with_capacity(BUFFER_FACTOR * capacity + 1),
             threshold: f32::INFINITY,
             capacity,
+            trigger: BUFFER_FACTOR * capacity,
+            slack: None,
+        }
+    }
+
+    /// Keeps every value below the running k-th smallest value + `slack` (≥ 0). If
+    /// `slack` exceeds twice the error bound of the values, every true top-k row is kept
+    /// (its value is below the true k-th's exact distance + bound, and the k-th smallest
+    /// value seen so far is at least the final one, itself above the true k-th distance −
+    /// bound).
+    fn within_reach(k: usize, slack: f64) -> Self {
+        let trigger = BUFFER_FACTOR * (k + REACH_ROOM);
+        Self {
+            buf: Vec::with_capacity(trigger + 1),
+            threshold: f32::INFINITY,
+            capacity: k,
+            trigger,
+            slack: Some(slack),
         }
     }
 
@@ -764,7 +800,7 @@ impl TopCandidates {
     fn offer(&mut self, approx: f32, index: usize) {
         if approx < self.threshold {
             self.buf.push(candidate_key(approx, index));
-            if self.buf.len() >= BUFFER_FACTOR * self.capacity {
+            if self.buf.len() >= self.trigger {
                 self.compact();
             }
         }
@@ -773,8 +809,29 @@ impl TopCandidates {
     fn compact(&mut self) {
         if self.buf.len() > self.capacity {
             self.buf.select_nth_unstable(self.capacity - 1);
-            self.buf.truncate(self.capacity);
-            self.threshold = key_value(self.buf[self.capacity - 1]);
+            let kth_key = self.buf[self.capacity - 1];
+            let kth = key_value(kth_key);
+            match self.slack {
+                None => {
+                    self.buf.truncate(self.capacity);
+                    self.threshold = kth;
+                }
+                Some(slack) => {
+                    // kth + slack, rounded up to f32 (never below the exact sum).
+                    let exact = f64::from(kth) + slack;
+                    let mut t = exact as f32;
+                    if f64::from(t) < exact {
+                        t = t.next_up();
+                    }
+                    self.threshold = self.threshold.min(t);
+                    let threshold = self.threshold;
+                    // (The first k always stay, whatever the slack.)
+                    self.buf
+                        .retain(|&key| key <= kth_key || key_value(key) < threshold);
+                    // Many values within reach (near-ties): cut less often.
+                    self.trigger = self.trigger.max(BUFFER_FACTOR * self.buf.len());
+                }
+            }
         }
     }
 
@@ -837,7 +894,6 @@ mod tests {
             query_block: 37,
             map_block: 256,
             extra_candidates: 8,
-            amx_extra_candidates: 8,
             ..KnnConfig::default()
         };
         let slow = brute_force_knn(&map, &queries, 25).unwrap();
@@ -1006,7 +1062,6 @@ mod tests {
                 query_block,
                 map_block,
                 extra_candidates: 4,
-                amx_extra_candidates: 4,
                 ..KnnConfig::default()
             };
             let slow = brute_force_knn(&map, &queries, k).unwrap();
@@ -1042,7 +1097,6 @@ mod tests {
         for extra_candidates in [0, 3, 32] {
             let config = KnnConfig {
                 extra_candidates,
-                amx_extra_candidates: extra_candidates,
                 ..KnnConfig::default()
             };
             for index in both_kernels(&map, &config) {
@@ -1051,6 +1105,27 @@ mod tests {
         }
         // Query 0 is map row 0 and finds itself first, at distance 0.
         assert_eq!((slow.indices(0)[0], slow.distances(0)[0]), (0, 0.0));
+    }
+
+    #[test]
+    fn within_reach_lists_keep_everything_below_the_kth_plus_slack() {
+        // 0..1000 offered in a scrambled order, k = 5, slack 10.5: the list must end as
+        // exactly the values below 4 + 10.5, i.e. 0..=14, in order, with their indices.
+        let mut top = TopCandidates::within_reach(5, 10.5);
+        for j in 0..1000usize {
+            let v = (j * 379) % 1000; // a permutation of 0..1000 (379 is coprime to 1000)
+            top.offer(v as f32, v + 7);
+        }
+        let kept = top.into_sorted();
+        let expected: Vec<(f32, usize)> = (0..=14).map(|v| (v as f32, v + 7)).collect();
+        assert_eq!(kept, expected);
+        // 300 equal values (near-ties beyond any fixed capacity) are all kept.
+        let mut top = TopCandidates::within_reach(3, 0.25);
+        for j in 0..300 {
+            top.offer(1.0, j);
+        }
+        top.offer(1.5, 999);
+        assert_eq!(top.into_sorted().len(), 300);
     }
 
     #[test]
@@ -1111,7 +1186,6 @@ mod tests {
             query_block: 1,
             map_block: 64,
             extra_candidates: 2,
-            amx_extra_candidates: 2,
             ..KnnConfig::default()
         };
         for index in both_kernels(&map, &config) {

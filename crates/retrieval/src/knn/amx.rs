@@ -11,8 +11,10 @@
 //! threshold test uses, and the caller's re-ranking by the exact distance (with that bound
 //! deciding which candidates may still be in the top k, or an exact scan where the list
 //! cannot prove it) makes the result identical to the brute-force scan. The bound is wider
-//! than the f32 kernels' (about `0.016 ‖q‖ ‖m‖`), so this kernel keeps more candidates
-//! ([`super::KnnConfig::amx_extra_candidates`]). Splitting each value into two bf16 halves
+//! than the f32 kernels' (about `0.016 ‖q‖ ‖m‖`), so instead of a fixed number of extra
+//! candidates this kernel's lists keep every row within twice the bound of the running
+//! k-th value (`TopCandidates::within_reach`): they always hold the true top k, and no
+//! query needs the exact scan. Splitting each value into two bf16 halves
 //! (`hi + lo`, two or three tile products per pair) would make the bound ~2⁸ times tighter
 //! at two or three times the tile work; on the 6 000 × 6 000 × 256 benchmark both were
 //! measured slower than the single rounding (BENCHMARKS.md, issue 4).
