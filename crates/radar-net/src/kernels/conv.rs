@@ -660,8 +660,20 @@ fn subsample<T: Copy>(g: &CylConvGeom, x: &[T], sub: &mut [T]) {
             .enumerate()
         {
             let row = &plane[oh * s * g.w..];
-            for (o, v) in d.iter_mut().zip(row.iter().step_by(s)) {
-                *o = *v;
+            if s == 2 {
+                // pairs of the row (a form the compiler vectorises), then an odd width's
+                // last column
+                let full = (g.w / 2).min(g.wo);
+                for (o, p) in d[..full].iter_mut().zip(row[..2 * full].chunks_exact(2)) {
+                    *o = p[0];
+                }
+                for (j, o) in d.iter_mut().enumerate().skip(full) {
+                    *o = row[2 * j];
+                }
+            } else {
+                for (o, v) in d.iter_mut().zip(row.iter().step_by(s)) {
+                    *o = *v;
+                }
             }
         }
     }
