@@ -365,6 +365,18 @@ impl DescriptorIndex {
         })
     }
 
+    /// The AMX kernel's error bound for `query` (see `amx::value_error_bound`).
+    #[cfg(target_arch = "x86_64")]
+    fn amx_bound_for(&self, query: &[f32], packed: &amx::AmxMap) -> f64 {
+        amx::value_error_bound(
+            query.len(),
+            sum_of_squares::<f64>(query).sqrt(),
+            amx::RoundingNorms::of(query),
+            self.max_norm,
+            packed.rounding(),
+        )
+    }
+
     fn search_block(
         &self,
         block: &[f32],
@@ -374,15 +386,15 @@ impl DescriptorIndex {
     ) -> (Vec<usize>, Vec<f32>) {
         let nq = block.len() / dim;
         let q_norms: Vec<f32> = block.chunks_exact(dim).map(sum_of_squares::<f32>).collect();
-        let mut tops: Vec<TopCandidates> = match self.layout {
+        let mut tops: Vec<TopCandidates> = match &self.layout {
             // The bf16 values' bound is wide: keep every row that may still be in the top
             // k (within twice the bound of the running k-th value), so that no query ever
             // needs the exact scan.
             #[cfg(target_arch = "x86_64")]
-            MapLayout::Amx(_) => q_norms
-                .iter()
-                .map(|&n| {
-                    let bound = amx::value_error_bound(dim, f64::from(n).sqrt(), self.max_norm);
+            MapLayout::Amx(packed) => block
+                .chunks_exact(dim)
+                .map(|q| {
+                    let bound = self.amx_bound_for(q, packed);
                     TopCandidates::within_reach(k, 2.0 * bound)
                 })
                 .collect(),
@@ -440,10 +452,10 @@ impl DescriptorIndex {
                                                 // only differences of values are used below, so the same bound holds.
             let q_norm = f64::from(q_norms[qi]).sqrt();
             let unit = f64::from(f32::EPSILON) / 2.0;
-            let bound = match self.layout {
+            let bound = match &self.layout {
                 // The split-bf16 values have their own bound (see `amx::value_error_bound`).
                 #[cfg(target_arch = "x86_64")]
-                MapLayout::Amx(_) => amx::value_error_bound(dim, q_norm, self.max_norm),
+                MapLayout::Amx(packed) => self.amx_bound_for(query, packed),
                 _ => 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2),
             };
             // Any true top-k neighbour has approx <= kth + 2 * bound.
@@ -479,7 +491,7 @@ impl DescriptorIndex {
         let mut indices = Vec::with_capacity(nq * k);
         let mut distances = Vec::with_capacity(nq * k);
         for mut exact in ranked {
-            exact.sort_by(cmp_neighbour);
+            exact.sort_unstable_by(cmp_neighbour);
             exact.truncate(k);
             for (d2, i) in exact {
                 indices.push(i);
@@ -1017,8 +1029,13 @@ mod tests {
             unsafe { amx::scan(&groups, &packed, 2, &mut tops) };
             for (qi, top) in tops.into_iter().enumerate() {
                 let q = &query_rows[qi * dim..(qi + 1) * dim];
-                let q_norm = sum_of_squares::<f64>(q).sqrt();
-                let bound = amx::value_error_bound(dim, q_norm, max_norm);
+                let bound = amx::value_error_bound(
+                    dim,
+                    sum_of_squares::<f64>(q).sqrt(),
+                    amx::RoundingNorms::of(q),
+                    max_norm,
+                    packed.rounding(),
+                );
                 let values = top.into_sorted();
                 assert_eq!(values.len(), n);
                 for (approx, i) in values {

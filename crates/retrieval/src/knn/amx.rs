@@ -6,12 +6,13 @@
 //! (`bf16(x)`, round to nearest even, relative error ≤ `u_b = 2⁻⁸`), zero-padded to a
 //! multiple of 32 elements. The AMX `TDPBF16PS` instruction multiplies bf16 pairs exactly
 //! and accumulates in f32, so the dot product of the rounded vectors differs from `q·m` by
-//! at most `(2 u_b + u_b²) Σ|q_i m_i|` plus the f32 accumulation error;
-//! [`value_error_bound`] bounds the whole error of the value `approx' = ‖m‖² − 2 q·m` the
+//! at most `(2 u_b + u_b²) Σ|q_i m_i|` plus the f32 accumulation error (the bound used is
+//! tighter: Cauchy–Schwarz with the actual norms of the rounding residuals,
+//! [`RoundingNorms`]); [`value_error_bound`] bounds the whole error of the value `approx' = ‖m‖² − 2 q·m` the
 //! threshold test uses, and the caller's re-ranking by the exact distance (with that bound
 //! deciding which candidates may still be in the top k, or an exact scan where the list
 //! cannot prove it) makes the result identical to the brute-force scan. The bound is wider
-//! than the f32 kernels' (about `0.016 ‖q‖ ‖m‖`), so instead of a fixed number of extra
+//! than the f32 kernels' (about `0.008 ‖q‖ ‖m‖` for N(0, 1) rows), so instead of a fixed number of extra
 //! candidates this kernel's lists keep every row within twice the bound of the running
 //! k-th value (`TopCandidates::within_reach`): they always hold the true top k, and no
 //! query needs the exact scan. Splitting each value into two bf16 halves
@@ -147,6 +148,8 @@ pub(super) struct AmxMap {
     norms: Vec<Line>,
     chunks: usize,
     panels: usize,
+    /// Maxima over the map rows of their [`RoundingNorms`].
+    rounding: RoundingNorms,
 }
 
 impl AmxMap {
@@ -186,12 +189,22 @@ impl AmxMap {
         for (j, &norm) in squared_norms.iter().enumerate() {
             norms[j / 16].0[j % 16] = norm;
         }
+        let rounding = data
+            .par_chunks(dim)
+            .map(RoundingNorms::of)
+            .reduce(RoundingNorms::default, RoundingNorms::max);
         Self {
             rows: packed,
             norms,
             chunks,
             panels,
+            rounding,
         }
+    }
+
+    /// Bounds on the rounding norms of every map row.
+    pub(super) fn rounding(&self) -> RoundingNorms {
+        self.rounding
     }
 
     /// Number of panels (map rows rounded up to a multiple of [`NR`], divided by it).
@@ -221,33 +234,80 @@ pub(super) fn pack_queries(block: &[f32], dim: usize) -> Vec<u16> {
     packed
 }
 
-/// Bound on `|approx' − (‖m‖² − 2 q·m)|` for the values of this kernel, any map row of norm
-/// at most `max_norm`, a query of norm `q_norm`, `dim` dimensions.
+/// Upper bounds on `‖bf16(x)‖` and `‖x − bf16(x)‖` of one vector (or, as maxima, of every
+/// row of the map): what the bf16 rounding error of a dot product depends on.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(super) struct RoundingNorms {
+    /// `‖bf16(x)‖` (rounded up).
+    pub(super) rounded: f64,
+    /// `‖x − bf16(x)‖` (rounded up).
+    pub(super) residual: f64,
+}
+
+impl RoundingNorms {
+    /// The norms of one row: the residuals `x − bf16(x)` are exact in f32, their squares
+    /// and the squares of the bf16 values exact in f64; the f64 sums and square roots are
+    /// rounded up by a relative `(dim + 2) · 2⁻⁵²`.
+    pub(super) fn of(row: &[f32]) -> Self {
+        let (mut rounded, mut residual) = (0f64, 0f64);
+        for &x in row {
+            let h = f32::from_bits(u32::from(bf16_round(x)) << 16);
+            let r = f64::from(x - h);
+            rounded += f64::from(h) * f64::from(h);
+            residual += r * r;
+        }
+        let up = 1.0 + (row.len() as f64 + 2.0) * f64::EPSILON;
+        Self {
+            rounded: rounded.sqrt() * up,
+            residual: residual.sqrt() * up,
+        }
+    }
+
+    /// Component-wise maximum.
+    pub(super) fn max(self, other: Self) -> Self {
+        Self {
+            rounded: self.rounded.max(other.rounded),
+            residual: self.residual.max(other.residual),
+        }
+    }
+}
+
+/// Bound on `|approx' − (‖m‖² − 2 q·m)|` for the values of this kernel: a query of norm
+/// `q_norm` with rounding norms `q`, any map row of norm at most `max_norm` whose rounding
+/// norms are bounded by `map`, `dim` dimensions.
 ///
-/// Terms: the f32 squared norm (`γ_d ‖m‖²`, any order); the bf16 rounding of both
-/// factors (`(2 u_b + u_b²) Σ|q_i m_i|`); the f32 accumulation of the `n` (`dim` padded to
-/// 32) exact bf16 products in any order and with any rounding mode of relative error
-/// ≤ 2⁻²³ (`γ_n` times the sum of the products' magnitudes, ≤ (1 + u_b)² Σ|q_i m_i|); the
-/// f64 reference distance's own rounding; flushing of subnormal inputs,
-/// products and partial sums to zero (AMX's DAZ/FTZ, at most 2⁻¹²⁶ times the partner
-/// element or absolute per step); the last fused multiply-add. `Σ|q_i m_i| ≤ ‖q‖ ‖m‖`.
-/// A margin of 1 % on top.
-pub(super) fn value_error_bound(dim: usize, q_norm: f64, max_norm: f64) -> f64 {
+/// With `q = q_h + q_r` (`q_h = bf16(q)`) and `m = m_h + m_r`, `q·m − q_h·m_h =
+/// q_h·m_r + q_r·m_h + q_r·m_r`, bounded by Cauchy–Schwarz with the rounding norms (about
+/// half of the worst case `(2 u_b + u_b²) ‖q‖ ‖m‖` for rounding errors spread over the
+/// dimensions, `u_b = 2⁻⁸`). Further terms: the f32 squared norm (`γ_d ‖m‖²`, any order);
+/// the f32 accumulation of the `n` (`dim` padded to 32) exact bf16 products in any order
+/// and with any rounding mode of relative error ≤ 2⁻²³ (`γ_n Σ|q_h,i m_h,i| ≤ γ_n ‖q_h‖
+/// ‖m_h‖`); flushing of subnormal inputs, products and partial sums to zero (AMX's DAZ/FTZ,
+/// at most 2⁻¹²⁶ times the partner element or absolute per step); the last fused
+/// multiply-add; the f64 reference distance's own rounding. A margin of 1 % on top.
+pub(super) fn value_error_bound(
+    dim: usize,
+    q_norm: f64,
+    q: RoundingNorms,
+    max_norm: f64,
+    map: RoundingNorms,
+) -> f64 {
     let gamma = |n: usize, unit: f64| {
         let nu = n as f64 * unit;
         nu / (1.0 - nu)
     };
     let u32_rn = f64::from(f32::EPSILON) / 2.0;
-    let u_b = 2f64.powi(-8);
     let n = padded_len(dim);
-    let (q, m) = (q_norm, max_norm);
+    let m = max_norm;
     let norm_err = gamma(dim, u32_rn) * m * m;
     let tiny = 2f64.powi(-126);
-    let dot_err = ((2.0 * u_b + u_b * u_b) + (1.0 + u_b).powi(2) * gamma(n, 2.0 * u32_rn)) * q * m
-        + 4.0 * n as f64 * tiny * (1.0 + q + m);
-    let fma_err = u32_rn * (m * m + norm_err + 2.0 * (q * m + dot_err));
+    let rounding = q.rounded * map.residual + q.residual * map.rounded + q.residual * map.residual;
+    let dot_err = rounding
+        + gamma(n, 2.0 * u32_rn) * q.rounded * map.rounded
+        + 4.0 * n as f64 * tiny * (1.0 + q.rounded + map.rounded);
+    let fma_err = u32_rn * (m * m + norm_err + 2.0 * (q_norm * m + dot_err));
     // The f64 reference distance's own rounding (γ_d in f64 of Σ(q_i − m_i)² ≤ (‖q‖ + ‖m‖)²).
-    let reference_err = gamma(dim + 1, f64::EPSILON / 2.0) * (q + m) * (q + m);
+    let reference_err = gamma(dim + 1, f64::EPSILON / 2.0) * (q_norm + m) * (q_norm + m);
     1.01 * (norm_err + 2.0 * dot_err + fma_err + reference_err)
 }
 
@@ -447,11 +507,39 @@ mod tests {
     }
 
     #[test]
+    fn rounding_norms_bound_the_actual_residuals() {
+        let row: Vec<f32> = (0..300)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.0137)
+            .collect();
+        let norms = RoundingNorms::of(&row);
+        let (mut h2, mut r2) = (0f64, 0f64);
+        for &x in &row {
+            let h = f64::from(bf16_value(bf16_round(x)));
+            h2 += h * h;
+            r2 += (f64::from(x) - h).powi(2);
+        }
+        assert!(norms.rounded >= h2.sqrt() && norms.rounded <= h2.sqrt() * (1.0 + 1e-12));
+        assert!(norms.residual >= r2.sqrt() && norms.residual <= r2.sqrt() * (1.0 + 1e-12));
+        // Residuals: at most 2⁻⁸ of each value, so of the norm too.
+        let norm = row
+            .iter()
+            .map(|&x| f64::from(x).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(norms.residual > 0.0 && norms.residual <= norm * 2f64.powi(-8) * (1.0 + 1e-12));
+        assert_eq!(RoundingNorms::of(&[0.0, 1.0, -0.5]).residual, 0.0);
+    }
+
+    #[test]
     fn value_error_bound_is_small_and_grows_with_the_norms() {
-        // About 2 · 2 · 2⁻⁸ · ‖q‖ ‖m‖ for the benchmark's N(0, 1) rows.
-        let b = value_error_bound(256, 16.0, 17.0);
-        assert!(b > 4.0 * 2f64.powi(-8) * 16.0 * 17.0 && b < 5.0, "{b}");
-        assert!(value_error_bound(256, 32.0, 17.0) > b);
-        assert!(value_error_bound(512, 16.0, 17.0) > b);
+        let side = |norm: f64| RoundingNorms {
+            rounded: norm,
+            residual: norm * 2f64.powi(-9),
+        };
+        // About 2 · 2 · 2⁻⁹ · ‖q‖ ‖m‖ for these residuals.
+        let b = value_error_bound(256, 16.0, side(16.0), 17.0, side(17.0));
+        assert!(b > 4.0 * 2f64.powi(-9) * 16.0 * 17.0 && b < 2.5, "{b}");
+        assert!(value_error_bound(256, 32.0, side(32.0), 17.0, side(17.0)) > b);
+        assert!(value_error_bound(512, 16.0, side(16.0), 17.0, side(17.0)) > b);
     }
 }
