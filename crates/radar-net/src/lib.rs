@@ -7,7 +7,9 @@
 //! * [`kernels`]: cylindrical convolution and the kernel = stride transposed convolution as
 //!   candle custom ops (CPU, f32/f64) with their own backward passes, and
 //!   [`kernels::train_chain`], which runs conv + BatchNorm + ReLU stems and BasicBlocks in
-//!   train mode as one autograd node (what `RadarLoc::forward_t(x, true)` uses).
+//!   train mode as one autograd node (what `RadarLoc::forward_t(x, true)` uses, with the
+//!   head's GeM and FPN bias + lateral add as single nodes too: [`kernels::gem_pool`],
+//!   [`kernels::add_bias_add`]).
 //! * [`Vgg16NetVlad`]: the VGG-16/NetVLAD baseline (cylindrical VGG-16 trunk, [`NetVlad`],
 //!   linear projection) on the same convolution kernels.
 //! * [`stock`]: the same ops with stock candle ops, the trusted (slow) reference.
