@@ -90,7 +90,10 @@ fn check_conv_with(
     algo: ConvAlgo,
 ) -> Result<()> {
     let p = k / 2;
-    let tol = if dtype == DType::F64 { 1e-12 } else { 2e-6 };
+    // f32: the backward-weight reduces over all images of a GEMM group at once (with one
+    // rayon thread the whole batch: 3 × 99 terms here, 2.2e-6 measured), so 2e-6 failed at
+    // RAYON_NUM_THREADS=1; real indexing bugs give 1e-1 and more
+    let tol = if dtype == DType::F64 { 1e-12 } else { 5e-6 };
     let x = Var::from_tensor(&randn(rng, &dims, dtype)?)?;
     let w = Var::from_tensor(&randn(rng, &[co, dims[1], k, k], dtype)?)?;
     let y = kernels::cyl_conv2d_with(x.as_tensor(), w.as_tensor(), s, p, algo)?;
