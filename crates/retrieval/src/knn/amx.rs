@@ -12,7 +12,7 @@
 //! threshold test uses, and the caller's re-ranking by the exact distance (with that bound
 //! deciding which candidates may still be in the top k, or an exact scan where the list
 //! cannot prove it) makes the result identical to the brute-force scan. The bound is wider
-//! than the f32 kernels' (about `0.008 ‖q‖ ‖m‖` for N(0, 1) rows), so instead of a fixed number of extra
+//! than the f32 kernels' (about `0.01 ‖q‖ ‖m‖` for N(0, 1) rows), so instead of a fixed number of extra
 //! candidates this kernel's lists keep every row within twice the bound of the running
 //! k-th value (`TopCandidates::within_reach`): they always hold the true top k, and no
 //! query needs the exact scan. Splitting each value into two bf16 halves
