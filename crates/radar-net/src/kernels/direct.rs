@@ -81,13 +81,34 @@ impl Flat {
 }
 
 /// Fills `ph` (all of it: phases no tap reads, padding rows and slack are zeros) with the
-/// phase split of one image `x`.
+/// phase split of one image `x`; every element is written once (no zero-fill of the whole
+/// buffer first).
 fn split(g: &CylConvGeom, f: &Flat, x: &[f32], ph: &mut [f32]) {
     let (p, s, w) = (g.pad, f.s, g.w);
     let wpad = w + 2 * p;
     let used = s.min(g.k); // phases 0..used along each axis are read by some tap
     let mut row = vec![0f32; f.wq * s];
-    ph.fill(0.0);
+    // zeros where the copies below do not write: the padding rows of the phases that taps
+    // read, the phases no tap reads, the slack after the last plane
+    let plane = f.plane();
+    for ci in 0..g.ci {
+        for a in 0..s {
+            for b in 0..s {
+                let base = ((ci * s + a) * s + b) * plane;
+                if a >= used || b >= used {
+                    ph[base..base + plane].fill(0.0);
+                    continue;
+                }
+                for i in 0..f.hq {
+                    let r = i * s + a;
+                    if r < p || r - p >= g.h {
+                        ph[base + i * f.wq..base + (i + 1) * f.wq].fill(0.0);
+                    }
+                }
+            }
+        }
+    }
+    ph[g.ci * s * s * plane..].fill(0.0);
     for ci in 0..g.ci {
         let xc = &x[ci * g.h * w..(ci + 1) * g.h * w];
         for (ih, src) in xc.chunks_exact(w).enumerate() {
