@@ -135,10 +135,10 @@ impl Descriptors {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct KnnConfig {
-    /// Queries per block, the unit of parallel work (the fused kernel rounds it up to a
-    /// multiple of its 14-query group).
+    /// Queries per block, the unit of parallel work (the fused kernels round it up to a
+    /// multiple of their query group: 14 for AVX-512, 32 for AMX).
     pub query_block: usize,
-    /// Map rows per block (one GEMM of the portable path; the rows the fused kernel keeps
+    /// Map rows per block (one GEMM of the portable path; the rows the fused kernels keep
     /// in L2 while every query group of a block passes over them).
     pub map_block: usize,
     /// Extra candidates kept per query beyond `k` before the exact re-ranking (f32
