@@ -52,7 +52,8 @@ pub struct Args {
     /// Run folder (default runs/<UTC time>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
-    /// Seed of the weights, sampler and augmentation (overrides the config).
+    /// Seed of the weights, sampler and augmentation of both models (overrides the config;
+    /// the baseline always uses the run's seed).
     #[arg(long)]
     seed: Option<u64>,
     /// Hide the progress bars.
