@@ -187,9 +187,16 @@ impl Default for TrainLidarConfig {
     }
 }
 
-/// Deep-merges `over` into `base` (tables key by key, other values replaced).
+/// Deep-merges `over` into `base` (tables key by key, other values replaced). A table whose
+/// `kind` tag (the tag of an internally tagged enum such as the quantiser's) differs from the
+/// base's is a different variant with its own fields, so it replaces the base table whole.
 pub fn merge_toml(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o))
+            if o.get("kind").is_some_and(|k| b.get("kind") != Some(k)) =>
+        {
+            *b = o;
+        }
         (toml::Value::Table(b), toml::Value::Table(o)) => {
             for (k, v) in o {
                 match b.get_mut(&k) {
@@ -865,6 +872,7 @@ fn write_reports(dir: &Path, report: &TrainLidarReport, cfg: &TrainLidarConfig) 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use radarloc_lidar_net::QuantizerConfig;
 
     #[test]
     fn even_subsample_spreads_indices() {
@@ -892,5 +900,44 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("x.toml"), "{err}");
+    }
+
+    #[test]
+    fn config_can_switch_the_quantiser_variant() {
+        let c = overlay_toml(
+            &TrainLidarConfig::default(),
+            "[preprocess.quantizer]\nkind = \"cartesian\"\nstep_m = [0.3, 0.3, 0.2]\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!(
+            c.preprocess.quantizer,
+            QuantizerConfig::Cartesian {
+                step_m: [0.3, 0.3, 0.2]
+            }
+        );
+        // The same variant still merges key by key onto the defaults.
+        let c = overlay_toml(
+            &TrainLidarConfig::default(),
+            "[preprocess.quantizer]\nkind = \"polar\"\nring_m = 0.6\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_eq!(
+            c.preprocess.quantizer,
+            QuantizerConfig::Polar {
+                sector_deg: 1.0,
+                ring_m: 0.6,
+                z_m: 0.2
+            }
+        );
+        // A variant switch keeps deny_unknown_fields: fields of the other variant are errors.
+        let err = overlay_toml(
+            &TrainLidarConfig::default(),
+            "[preprocess.quantizer]\nkind = \"cartesian\"\nstep_m = [0.3, 0.3, 0.2]\nring_m = 0.3\n",
+            Path::new("x.toml"),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("ring_m"), "{err}");
     }
 }
