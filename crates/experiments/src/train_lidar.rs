@@ -187,13 +187,16 @@ impl Default for TrainLidarConfig {
     }
 }
 
-/// Deep-merges `over` into `base` (tables key by key, other values replaced). A table whose
-/// `kind` tag (the tag of an internally tagged enum such as the quantiser's) differs from the
-/// base's is a different variant with its own fields, so it replaces the base table whole.
+/// Deep-merges `over` into `base` (tables key by key, other values replaced). A table that
+/// changes the `kind` tag and brings keys the base table lacks is another variant of an
+/// internally tagged enum (the quantiser: `kind = "cartesian"` with `step_m`), whose fields
+/// differ, so it replaces the base table whole; a `kind` change alone (the loss, a struct
+/// whose other fields apply to every kind) still merges key by key.
 pub fn merge_toml(base: &mut toml::Value, over: toml::Value) {
     match (base, over) {
         (toml::Value::Table(b), toml::Value::Table(o))
-            if o.get("kind").is_some_and(|k| b.get("kind") != Some(k)) =>
+            if o.get("kind").is_some_and(|k| b.get("kind") != Some(k))
+                && o.keys().any(|key| !b.contains_key(key)) =>
         {
             *b = o;
         }
@@ -939,5 +942,15 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("ring_m"), "{err}");
+        // A kind switch of the loss (a struct, not a tagged enum) keeps its other values.
+        let base = TrainLidarConfig::default();
+        let c = overlay_toml(
+            &base,
+            "[train.loss]\nkind = \"truncated_smooth_ap\"\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        assert_ne!(c.train.loss.kind, base.train.loss.kind);
+        assert_eq!(c.train.loss.margin, base.train.loss.margin);
     }
 }
