@@ -42,9 +42,11 @@ use std::arch::x86_64::{
 
 use rayon::prelude::*;
 
+use super::fused::offer_hits;
 use super::TopCandidates;
 
-/// Map rows per packed panel (two B tiles).
+/// Map rows per packed panel (two B tiles); equal to the fused kernel's panel width, whose
+/// cold path (`offer_hits`) this kernel shares.
 pub(super) const NR: usize = 32;
 /// Queries per group (two A tiles).
 pub(super) const MR: usize = 32;
@@ -457,24 +459,6 @@ unsafe fn panel(
             }
         }
     }
-}
-
-/// The cold path: offers the lanes set in `hits` (map rows `first + lane`).
-#[cold]
-#[inline(never)]
-fn offer_hits(
-    top: &mut TopCandidates,
-    threshold: &mut f32,
-    values: &[f32; NR],
-    mut hits: u32,
-    first: usize,
-) {
-    while hits != 0 {
-        let l = hits.trailing_zeros() as usize;
-        hits &= hits - 1;
-        top.offer(values[l], first + l);
-    }
-    *threshold = top.threshold;
 }
 
 #[cfg(test)]

@@ -205,10 +205,11 @@ unsafe fn panel(
     }
 }
 
-/// The cold path: offers the lanes set in `hits` (map rows `first + lane`).
+/// The cold path: offers the lanes set in `hits` (map rows `first + lane`); shared with the
+/// AMX kernel.
 #[cold]
 #[inline(never)]
-fn offer_hits(
+pub(super) fn offer_hits(
     top: &mut TopCandidates,
     threshold: &mut f32,
     values: &[f32; NR],
