@@ -4,6 +4,7 @@
 use crate::coords::CoordinateSet;
 use crate::eltwise::{channel_stats, with_f32, BatchNormOp};
 use crate::error::{Result, SparseError};
+use crate::kmap::KernelMap;
 use crate::ops::{sparse_conv, sparse_conv_detached, sparse_conv_transpose, ConvBnOp};
 use crate::tensor::SparseTensor;
 use candle_core::Var;
@@ -138,10 +139,22 @@ impl SparseConv3d {
     /// Applies the conv; the kernel map is taken from (or built into) the input coordinate
     /// set's cache.
     pub fn forward(&self, x: &SparseTensor) -> Result<SparseTensor> {
+        let (out_coords, map) = self.output_and_map(x, "SparseConv3d::forward")?;
+        let y = sparse_conv(x.feats(), &self.weight, &map)?;
+        SparseTensor::new(out_coords, add_bias(y, &self.bias)?)
+    }
+
+    /// Checks the input's channels and returns the output coordinate set and the kernel map
+    /// (from the input coordinate set's cache).
+    fn output_and_map(
+        &self,
+        x: &SparseTensor,
+        op: &'static str,
+    ) -> Result<(Arc<CoordinateSet>, Arc<KernelMap>)> {
         let cin = self.weight.dim(1)?;
         if x.channels() != cin {
             return Err(SparseError::Shape {
-                op: "SparseConv3d::forward",
+                op,
                 what: "input features",
                 got: x.feats().dims().to_vec(),
                 expected: format!("(N, {cin})"),
@@ -151,8 +164,7 @@ impl SparseConv3d {
         let map = x
             .coords()
             .kernel_map(&out_coords, self.kernel, self.stride)?;
-        let y = sparse_conv(x.feats(), &self.weight, &map)?;
-        SparseTensor::new(out_coords, add_bias(y, &self.bias)?)
+        Ok((out_coords, map))
     }
 
     /// `bn.forward_t(&self.forward(x)?, train)` as one autograd node (same values and
@@ -185,23 +197,12 @@ impl SparseConv3d {
         train: bool,
         relu: bool,
     ) -> Result<SparseTensor> {
-        let (cin, cout) = (self.weight.dim(1)?, self.weight.dim(2)?);
+        let cout = self.weight.dim(2)?;
         let passes_through = cout == 0 || (x.is_empty() && !train);
         if self.bias.is_some() || passes_through || !x.feats().device().is_cpu() {
             return bn.apply(&self.forward(x)?, train, relu);
         }
-        if x.channels() != cin {
-            return Err(SparseError::Shape {
-                op: "SparseConv3d::forward_bn_t",
-                what: "input features",
-                got: x.feats().dims().to_vec(),
-                expected: format!("(N, {cin})"),
-            });
-        }
-        let out_coords = x.coords().downsample(self.stride)?;
-        let map = x
-            .coords()
-            .kernel_map(&out_coords, self.kernel, self.stride)?;
+        let (out_coords, map) = self.output_and_map(x, "SparseConv3d::forward_bn_t")?;
         if bn.weight.dim(0)? != cout {
             return Err(SparseError::Shape {
                 op: "SparseConv3d::forward_bn_t",
