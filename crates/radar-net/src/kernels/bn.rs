@@ -10,7 +10,8 @@ use candle_core::{
     bail, CpuStorage, CustomOp1, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
 };
 
-fn dims4(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
+/// `(B, C, H·W)` of a `(B, C, H, W)` layout, or an error naming `op`.
+pub(super) fn dims4(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
     match l.dims() {
         &[b, c, h, w] => Ok((b, c, h * w)),
         d => bail!("{op}: expected a (B, C, H, W) tensor, got {d:?}"),

@@ -2,6 +2,7 @@
 //! both inputs), replacing candle's add, relu and the relu backward's compare + cast + mul;
 //! the FPN head's `a + bias + b` in one pass ([`add_bias_add`]).
 
+use super::bn::dims4;
 use super::conv::{dispatch2, slice};
 use super::scratch::for_chunks_mut;
 use candle_core::backend::BackendStorage;
@@ -129,13 +130,6 @@ fn channel_sums<T: WithDType>(g: &[T], c: usize, hw: usize) -> Vec<T> {
     s.into_iter().map(T::from_f64).collect()
 }
 
-fn dims_bchw(l: &Layout, op: &str) -> Result<(usize, usize, usize)> {
-    match *l.dims() {
-        [b, c, h, w] => Ok((b, c, h * w)),
-        ref d => bail!("{op}: expected a (B, C, H, W) tensor, got {d:?}"),
-    }
-}
-
 impl candle_core::CustomOp3 for AddBiasAdd {
     fn name(&self) -> &'static str {
         "add-bias-add"
@@ -151,7 +145,7 @@ impl candle_core::CustomOp3 for AddBiasAdd {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let n = self.name();
-        let (_, c, hw) = dims_bchw(l1, n)?;
+        let (_, c, hw) = dims4(l1, n)?;
         if l1.shape() != l3.shape() || l2.dims() != [c] {
             bail!(
                 "{n}: maps {:?} / {:?} and bias {:?} do not line up",
@@ -188,7 +182,7 @@ impl candle_core::CustomOp3 for AddBiasAdd {
         let grad = grad.contiguous()?;
         let dbias = if bias.track_op() {
             let n = self.name();
-            let (_, c, hw) = dims_bchw(grad.layout(), n)?;
+            let (_, c, hw) = dims4(grad.layout(), n)?;
             let (gs, gl) = grad.storage_and_layout();
             let candle_core::Storage::Cpu(gs) = &*gs else {
                 bail!("{n}: CPU tensors only")

@@ -5,6 +5,7 @@
 //! `ln max(x, eps)` and `max(x, eps)^p` per element and the backward is one pass over
 //! them (no transcendental functions), the per-plane sums in f64.
 
+use super::bn::dims4;
 use super::conv::slice;
 use candle_core::backend::BackendStorage;
 use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, WithDType};
@@ -174,9 +175,7 @@ impl<T: GemElem> CustomOp2 for GemOp<T> {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let &[b, c, h, w] = l1.dims() else {
-            bail!("gem: expected a (B, C, H, W) input, got {:?}", l1.dims())
-        };
+        let (b, c, hw) = dims4(l1, self.name())?;
         if s1.dtype() != T::DTYPE || s2.dtype() != T::DTYPE {
             bail!(
                 "gem: built for {:?}, got {:?} and {:?}",
@@ -185,8 +184,8 @@ impl<T: GemElem> CustomOp2 for GemOp<T> {
                 s2.dtype()
             )
         }
-        if h * w == 0 {
-            bail!("gem: empty {h}x{w} feature map")
+        if hw == 0 {
+            bail!("gem: empty feature map ({:?})", l1.dims())
         }
         let p = exponent::<T>(s2, l2)?;
         let y = self.forward(slice::<T>(s1, l1, self.name())?, b * c, p);
