@@ -48,6 +48,27 @@ fn tiny_config() -> TrainRadarConfig {
     c
 }
 
+/// The rows of one evaluation set's table when the VGG-16/NetVLAD baseline ran beside
+/// RadarLoc: each method unrotated, then with random query rotation, in Table 2's order.
+fn assert_table_rows_with_baseline(s: &EvaluationReport) {
+    let names: Vec<&str> = s.methods.iter().map(|m| m.method.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "Ring key",
+            "ScanContext",
+            "Ring key",
+            "ScanContext",
+            "VGG-16/NetVLAD",
+            "VGG-16/NetVLAD",
+            "RadarLoc",
+            "RadarLoc"
+        ],
+        "{}",
+        s.set
+    );
+}
+
 fn lines(path: &Path) -> Vec<EpochRecord> {
     std::fs::read_to_string(path)
         .unwrap()
@@ -223,22 +244,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
     assert!(vgg_dir.join("weights.safetensors").is_file());
     for (s, own) in vgg.sets.iter().zip(&resumed.sets) {
         assert_eq!(s.set, own.set);
-        let names: Vec<&str> = s.methods.iter().map(|m| m.method.as_str()).collect();
-        assert_eq!(
-            names,
-            [
-                "Ring key",
-                "ScanContext",
-                "Ring key",
-                "ScanContext",
-                "VGG-16/NetVLAD",
-                "VGG-16/NetVLAD",
-                "RadarLoc",
-                "RadarLoc"
-            ],
-            "{}",
-            s.set
-        );
+        assert_table_rows_with_baseline(s);
         let rl = |r: &EvaluationReport| -> Vec<radarloc_retrieval::RecallResult> {
             r.methods
                 .iter()
@@ -339,22 +345,7 @@ fn train_radar_trains_the_vgg_baseline_beside_radarloc_and_resumes() {
             .collect::<Vec<_>>()
     };
     for s in &report.sets {
-        let names: Vec<&str> = s.methods.iter().map(|m| m.method.as_str()).collect();
-        assert_eq!(
-            names,
-            [
-                "Ring key",
-                "ScanContext",
-                "Ring key",
-                "ScanContext",
-                "VGG-16/NetVLAD",
-                "VGG-16/NetVLAD",
-                "RadarLoc",
-                "RadarLoc"
-            ],
-            "{}",
-            s.set
-        );
+        assert_table_rows_with_baseline(s);
     }
     let md = std::fs::read_to_string(run_dir.join("report.md")).unwrap();
     assert!(
