@@ -27,11 +27,29 @@ fn config() -> SynthConfig {
     }
 }
 
-/// One tiny dataset with every sensor, generated once for all tests of this file.
+static DATA: OnceLock<(tempfile::TempDir, Manifest)> = OnceLock::new();
+
+extern "C" {
+    /// The C library's `atexit` (std links it on every target this project builds for).
+    fn atexit(callback: extern "C" fn()) -> i32;
+}
+
+/// Removes the shared dataset when the test process exits: statics are never dropped, so
+/// without this every run of this file left its ≈ 1 GB temp dir behind.
+extern "C" fn remove_dataset() {
+    if let Some((dir, _)) = DATA.get() {
+        let _ = std::fs::remove_dir_all(dir.path());
+    }
+}
+
+/// One tiny dataset with every sensor, generated once for all tests of this file and
+/// removed at process exit.
 fn dataset() -> &'static (tempfile::TempDir, Manifest) {
-    static DATA: OnceLock<(tempfile::TempDir, Manifest)> = OnceLock::new();
     DATA.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
+        // SAFETY: `remove_dataset` is a plain `extern "C" fn()` that only reads the
+        // initialised static; registering it has no other precondition.
+        assert_eq!(unsafe { atexit(remove_dataset) }, 0, "atexit failed");
         let m = radarloc_sim::generate(&config(), dir.path(), &radarloc_sim::NoProgress).unwrap();
         (dir, m)
     })
