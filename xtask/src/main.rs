@@ -39,7 +39,27 @@ enum Command {
     CompareRadarLidar(commands::compare_radar_lidar::Args),
 }
 
+/// Turns candle's element-wise thread pool off unless the user set `CANDLE_NUM_THREADS`.
+///
+/// candle 0.11.1 runs every element-wise op of ≥ 64 Ki elements (among them the `zeros_like`
+/// and `add` its backprop does for every node's input gradients) on its own "barrier pool" of
+/// `CANDLE_NUM_THREADS − 1` threads (default: rayon's thread count), whose workers spin
+/// 25 000 iterations after each op — on the same cores as the rayon workers that run this
+/// project's kernels. With the pool off (`CANDLE_NUM_THREADS=1`) those ops run on the calling
+/// thread; the RadarLoc and MinkLoc training steps were faster that way at 2 threads
+/// (BENCHMARKS.md, sparse section). Rayon's own thread count (`RAYON_NUM_THREADS`) is not
+/// touched.
+fn default_candle_threads() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // Sound: called first thing in `main`, while the process is still single-threaded
+        // (no logger, rayon or candle pool has started), so nothing reads the environment
+        // concurrently; candle reads the variable when it first builds its pool, later.
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+}
+
 fn main() -> anyhow::Result<()> {
+    default_candle_threads();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     match Cli::parse().command {
         Command::ListReadings(args) => commands::list_readings::run(args),

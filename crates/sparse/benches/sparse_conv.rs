@@ -10,6 +10,8 @@
 //! `SPARSE_BENCH_CHAIN=1` adds the training trunk with conv and batch norm as separate
 //! autograd nodes (the fused node's baseline); `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases; `SPARSE_BENCH_MIN=1` prints the
 //! minimum of the rounds instead of the median (less sensitive to other processes' load).
+//! Like the project's CLI (`cargo xtask`), the benchmark sets `CANDLE_NUM_THREADS=1` (candle's
+//! element-wise pool off) unless it is set, and prints the value it ran with.
 
 mod trunk;
 
@@ -283,9 +285,10 @@ fn cases() -> Result<Vec<Case>> {
     Ok(v)
 }
 
-/// `Σ y ⊙ g` as a scalar whose backward hands `g` to `y` directly: `loss.backward()` then
-/// equals PyTorch's `y.backward(g)` (what the spconv figures time), without candle element-wise
-/// ops on the gradient path.
+/// A scalar node on `y` whose backward hands `g` to `y` directly: `seed.backward()` then
+/// equals PyTorch's `y.backward(g)` (what the spconv figures time) up to candle's own
+/// accumulation of `g` into `y`'s gradient (`zeros_like` + `add`, as for any node). Its forward value is a placeholder 0 (no loss is computed, as in
+/// `y.backward(g)`; a dot product `Σ y ⊙ g` cost ≈ 1 ms of the batch-8 cases).
 struct GradSeed {
     g: Tensor,
 }
@@ -300,14 +303,15 @@ impl candle_core::CustomOp1 for GradSeed {
         s: &candle_core::CpuStorage,
         l: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        let candle_core::CpuStorage::F32(y) = s else {
+        if !matches!(s, candle_core::CpuStorage::F32(_)) {
             candle_core::bail!("grad-seed: f32 only")
-        };
-        let (a, b) = l
-            .contiguous_offsets()
-            .ok_or_else(|| candle_core::Error::msg("contiguous"))?;
-        let g = self.g.flatten_all()?.to_vec1::<f32>()?;
-        let dot: f32 = y[a..b].iter().zip(&g).map(|(y, g)| y * g).sum();
+        }
+        if l.shape() != self.g.shape() {
+            candle_core::bail!("grad-seed: y {:?} vs seed {:?}", l.shape(), self.g.shape())
+        }
+        // the value is never used: the node exists only to hand `g` to `y` in the backward
+        // pass, as PyTorch's `y.backward(g)` (what spconv's figures time) computes no loss
+        let dot = 0f32;
         Ok((
             candle_core::CpuStorage::F32(vec![dot]),
             candle_core::Shape::from(()),
@@ -335,6 +339,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() -> Result<()> {
+    // as the project's CLI does (xtask's `default_candle_threads`): candle's element-wise pool
+    // off unless the caller set CANDLE_NUM_THREADS, so this measures what the commands run.
+    // Sound: nothing else runs yet (no rayon or candle pool, no criterion).
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    let candle_threads = std::env::var("CANDLE_NUM_THREADS").unwrap_or_default();
     if !peers_dir().join("data/coords_b8.npy").is_file() {
         eprintln!("skipping: {} not found", peers_dir().display());
         return Ok(());
@@ -377,7 +388,7 @@ fn main() -> Result<()> {
     let use_min = std::env::var_os("SPARSE_BENCH_MIN").is_some();
     let stat_name = if use_min { "minima" } else { "medians" };
     println!(
-        "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s); wall = elapsed, cpu = CPU time of all threads; \
+        "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}; wall = elapsed, cpu = CPU time of all threads; \
          ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
     );
     println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) |");
