@@ -58,8 +58,49 @@ fn default_candle_threads() {
     }
 }
 
+/// Keeps freed memory in the process (glibc) unless malloc was tuned through the environment.
+///
+/// By default glibc serves blocks above a dynamic threshold (≤ 32 MiB) with fresh mappings and
+/// hands the heap's free top back to the kernel once it exceeds twice that threshold. The
+/// training steps allocate and free buffers of several MB per op (conv and batch-norm outputs,
+/// candle's `zeros_like` and `add` for every gradient), so every step page-faulted those pages
+/// in again. A fixed 32 MiB mmap threshold (the dynamic one's ceiling) and a 1 GiB trim
+/// threshold let the next step reuse them; the RadarLoc and MinkLoc training steps were faster
+/// this way, at ≈ 6 % more peak memory (BENCHMARKS.md, sparse section). `GLIBC_TUNABLES`,
+/// `MALLOC_MMAP_THRESHOLD_` or `MALLOC_TRIM_THRESHOLD_` in the environment leave glibc's
+/// settings alone.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory() {
+    use std::os::raw::c_int;
+    // glibc's <malloc.h>
+    const M_TRIM_THRESHOLD: c_int = -1;
+    const M_MMAP_THRESHOLD: c_int = -3;
+    extern "C" {
+        fn mallopt(param: c_int, value: c_int) -> c_int;
+    }
+    let tuned = [
+        "GLIBC_TUNABLES",
+        "MALLOC_MMAP_THRESHOLD_",
+        "MALLOC_TRIM_THRESHOLD_",
+    ]
+    .iter()
+    .any(|v| std::env::var_os(v).is_some());
+    if !tuned {
+        // SAFETY: `mallopt` only sets glibc's allocator parameters (it takes the arena lock
+        // itself); called first thing in `main`, before any other thread exists.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 32 << 20);
+            mallopt(M_TRIM_THRESHOLD, 1 << 30);
+        }
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_memory() {}
+
 fn main() -> anyhow::Result<()> {
     default_candle_threads();
+    keep_freed_memory();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
     match Cli::parse().command {
         Command::ListReadings(args) => commands::list_readings::run(args),

@@ -11,7 +11,9 @@
 //! autograd nodes (the fused node's baseline); `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases; `SPARSE_BENCH_MIN=1` prints the
 //! minimum of the rounds instead of the median (less sensitive to other processes' load).
 //! Like the project's CLI (`cargo xtask`), the benchmark sets `CANDLE_NUM_THREADS=1` (candle's
-//! element-wise pool off) unless it is set, and prints the value it ran with.
+//! element-wise pool off) unless it is set, and keeps freed memory in glibc's heap unless
+//! malloc is tuned through the environment (any `GLIBC_TUNABLES`, e.g. the no-op
+//! `GLIBC_TUNABLES=glibc.malloc.check=0`, keeps glibc's defaults); the summary line prints both.
 
 mod trunk;
 
@@ -338,6 +340,40 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// What xtask's `keep_freed_memory` does, for the same reason (glibc: a fixed 32 MiB mmap
+/// threshold and a 1 GiB trim threshold, so freed buffers are reused instead of page-faulted in
+/// again), unless `GLIBC_TUNABLES` / `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_` is
+/// set. Returns what it did, for the summary line.
+fn keep_freed_memory() -> &'static str {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        use std::os::raw::c_int;
+        const M_TRIM_THRESHOLD: c_int = -1;
+        const M_MMAP_THRESHOLD: c_int = -3;
+        extern "C" {
+            fn mallopt(param: c_int, value: c_int) -> c_int;
+        }
+        let tuned = [
+            "GLIBC_TUNABLES",
+            "MALLOC_MMAP_THRESHOLD_",
+            "MALLOC_TRIM_THRESHOLD_",
+        ]
+        .iter()
+        .any(|v| std::env::var_os(v).is_some());
+        if tuned {
+            return "malloc as tuned by the environment";
+        }
+        // SAFETY: `mallopt` only sets glibc's allocator parameters; no other thread exists yet.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 32 << 20);
+            mallopt(M_TRIM_THRESHOLD, 1 << 30);
+        }
+        "malloc keeps freed memory (mmap threshold 32 MiB, trim threshold 1 GiB)"
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    "system malloc"
+}
+
 fn main() -> Result<()> {
     // as the project's CLI does (xtask's `default_candle_threads`): candle's element-wise pool
     // off unless the caller set CANDLE_NUM_THREADS, so this measures what the commands run.
@@ -346,6 +382,7 @@ fn main() -> Result<()> {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
     let candle_threads = std::env::var("CANDLE_NUM_THREADS").unwrap_or_default();
+    let malloc = keep_freed_memory();
     if !peers_dir().join("data/coords_b8.npy").is_file() {
         eprintln!("skipping: {} not found", peers_dir().display());
         return Ok(());
@@ -388,7 +425,7 @@ fn main() -> Result<()> {
     let use_min = std::env::var_os("SPARSE_BENCH_MIN").is_some();
     let stat_name = if use_min { "minima" } else { "medians" };
     println!(
-        "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}; wall = elapsed, cpu = CPU time of all threads; \
+        "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; \
          ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
     );
     println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) |");
