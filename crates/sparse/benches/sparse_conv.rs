@@ -9,7 +9,13 @@
 //! `SPARSE_BENCH_SUMMARY_ONLY=1` skips criterion; `SPARSE_BENCH_ROUNDS` sets the rounds;
 //! `SPARSE_BENCH_CHAIN=1` adds the training trunk with conv and batch norm as separate
 //! autograd nodes (the fused node's baseline); `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases; `SPARSE_BENCH_MIN=1` prints the
-//! minimum of the rounds instead of the median (less sensitive to other processes' load).
+//! minimum of the rounds instead of the median (less sensitive to other processes' load);
+//! Each timed run follows an untimed run of the same case, as spconv's script times a case
+//! after warm-up runs of it (`SPARSE_BENCH_COLD=1` drops that run: each case then starts
+//! with the previous case's data in cache, e.g. a single conv right after the batch-8 trunk).
+//! `SPARSE_BENCH_SEED=g` seeds the single convs' backward with the random `g` through a seed
+//! node instead of candle's own root gradient of ones (same FLOPs, one more candle
+//! `zeros_like` + `add` the size of the output).
 //! Like the project's CLI (`cargo xtask`), the benchmark sets `CANDLE_NUM_THREADS=1` (candle's
 //! element-wise pool off) unless it is set, and keeps freed memory in glibc's heap unless
 //! malloc is tuned through the environment (any `GLIBC_TUNABLES`, e.g. the no-op
@@ -179,6 +185,7 @@ fn conv_case(
 
 fn cases() -> Result<Vec<Case>> {
     let mut v = Vec::new();
+    let seed_g = std::env::var("SPARSE_BENCH_SEED").is_ok_and(|s| s == "g");
     for b in [1usize, 8] {
         let coords = load(b)?;
         for (op, k, s, cin, cout) in [("subm", 3, 1, 32, 32), ("s2", 2, 2, 32, 64)] {
@@ -217,8 +224,16 @@ fn cases() -> Result<Vec<Case>> {
                 label: format!("b{b} {name} fwd+bwd (map prebuilt)"),
                 flops: 3.0 * f,
                 run: Box::new(move || {
+                    // candle seeds the root `y` itself (a gradient of ones): the cheapest
+                    // seed candle has. PyTorch's `y.backward(g)` (spconv's figures) seeds for
+                    // free; a seed node handing `g` to `y` (`GradSeed`, SPARSE_BENCH_SEED=g)
+                    // adds candle's `zeros_like` + `add` of a gradient the size of `y`.
                     let y = sparse_conv(cc.x.as_tensor(), cc.w.as_tensor(), &cc.map)?;
-                    let grads = y.apply_op1(GradSeed { g: cc.g.clone() })?.backward()?;
+                    let grads = if seed_g {
+                        y.apply_op1(GradSeed { g: cc.g.clone() })?.backward()?
+                    } else {
+                        y.backward()?
+                    };
                     black_box(grads);
                     Ok(())
                 }),
@@ -412,8 +427,16 @@ fn main() -> Result<()> {
     for case in &cases {
         (case.run)()?; // warm-up
     }
+    // spconv's script times each case after warm-up runs of the same case (its caches hold
+    // that case's data); the rounds here interleave the cases (so load changes hit all of
+    // them alike), and each timed run follows one untimed run of the same case for the same
+    // cache state (`SPARSE_BENCH_COLD=1`: no such run, the previous case's data in cache)
+    let cold = std::env::var_os("SPARSE_BENCH_COLD").is_some();
     for _ in 0..rounds {
         for (i, case) in cases.iter().enumerate() {
+            if !cold {
+                (case.run)()?;
+            }
             let (t, c) = (Instant::now(), cpu_ns());
             (case.run)()?;
             times[i].push(t.elapsed().as_secs_f64() * 1e3);
@@ -423,7 +446,12 @@ fn main() -> Result<()> {
     let spconv = spconv_figures()?;
     let threads = rayon::current_num_threads();
     let use_min = std::env::var_os("SPARSE_BENCH_MIN").is_some();
-    let stat_name = if use_min { "minima" } else { "medians" };
+    let stat_name = match (use_min, cold) {
+        (true, false) => "minima",
+        (false, false) => "medians",
+        (true, true) => "minima (cold: no warm-up run before each timed run)",
+        (false, true) => "medians (cold: no warm-up run before each timed run)",
+    };
     println!(
         "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; \
          ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
