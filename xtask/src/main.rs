@@ -66,7 +66,7 @@ fn default_candle_threads() {
 /// candle's `zeros_like` and `add` for every gradient), so every step page-faulted those pages
 /// in again. A fixed 32 MiB mmap threshold (the dynamic one's ceiling) and a 1 GiB trim
 /// threshold let the next step reuse them; the RadarLoc and MinkLoc training steps were faster
-/// this way, at ≈ 6 % more peak memory (BENCHMARKS.md, sparse section). `GLIBC_TUNABLES`,
+/// this way, at ≈ 5 % more peak memory (BENCHMARKS.md, sparse section). `GLIBC_TUNABLES`,
 /// `MALLOC_MMAP_THRESHOLD_` or `MALLOC_TRIM_THRESHOLD_` in the environment leave glibc's
 /// settings alone.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]

@@ -93,6 +93,22 @@
 //! run outside the locks (two callers may both build; the first insert wins, so every caller
 //! shares one map); the bucket index, built under its `OnceLock`, is built sequentially.
 //!
+//! # Process settings (made by the binaries, not by this crate)
+//!
+//! The crate sets no process-wide state. Two settings of the process decide much of a training
+//! step's speed, and the project's binaries (`cargo xtask`, this crate's benchmark) make them
+//! at the start of `main` unless the user set them:
+//! - `CANDLE_NUM_THREADS=1`: candle 0.11.1 runs element-wise ops of ≥ 64 Ki elements — among
+//!   them the `zeros_like` and `add` its backprop does for every node's input gradients — on a
+//!   pool of `CANDLE_NUM_THREADS − 1` threads that spin 25 000 iterations after each op, on the
+//!   same cores as the rayon workers running these kernels; with the pool off those ops run on
+//!   the calling thread.
+//! - glibc keeps freed memory (fixed 32 MiB mmap threshold, 1 GiB trim threshold; skipped when
+//!   `GLIBC_TUNABLES` / `MALLOC_*_THRESHOLD_` is set): by default it returned the multi-MB
+//!   conv outputs and gradients to the kernel after each op, and every step page-faulted them
+//!   in again (a batch-8 stride-2 conv's forward + backward: ≈ 6 300 page faults per call and
+//!   20.6 ms on one thread, 11.7 ms with freed memory kept).
+//!
 //! Speed against spconv 2.3.8 (CPU) on the peers' scans: `benches/sparse_conv.rs`, figures in
 //! the project's `BENCHMARKS.md`.
 //!
