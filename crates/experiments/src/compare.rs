@@ -340,6 +340,17 @@ pub fn table3(radar: &[&EvaluationReport], lidar: &[EvaluationReport]) -> Vec<Ta
                 out.push(entry(l, &r.set, m, "lidar"));
             }
         }
+        // With `[lidar.eval] half_turn_map`: the same model with half-turned map scans.
+        if let Some(l) = find(&r.set) {
+            if let Some(m) = plain(l, train_lidar::METHOD_HALF_TURN) {
+                out.push(entry(l, &r.set, m, "lidar"));
+            }
+        }
+        if let Some(l) = find(&format!("{} (subsampled)", r.set)) {
+            if let Some(m) = plain(l, train_lidar::METHOD_HALF_TURN_SUBSAMPLED) {
+                out.push(entry(l, &r.set, m, "lidar"));
+            }
+        }
         if let Some(m) = plain(r, RING_KEY) {
             out.push(entry(r, &r.set, m, "radar"));
         }
@@ -456,6 +467,11 @@ fn write_outputs(
             combined
                 .methods
                 .extend(plain(l, METHOD_SUBSAMPLED).cloned());
+        }
+        if let Some(l) = find(&r.set) {
+            combined
+                .methods
+                .extend(plain(l, train_lidar::METHOD_HALF_TURN).cloned());
         }
         for radius in &r.config.radii_m {
             let png = recall_plot_png(&combined, *radius, &cfg.plot)?;

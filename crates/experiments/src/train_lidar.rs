@@ -60,6 +60,10 @@ pub use crate::run_dir::{
 pub const METHOD: &str = "MinkLoc";
 /// Method name of the LiDAR model on the subsampled sets.
 pub const METHOD_SUBSAMPLED: &str = "MinkLoc (subsampled)";
+/// Method name of the LiDAR model with half-turned map scans ([`LidarEvalConfig::half_turn_map`]).
+pub const METHOD_HALF_TURN: &str = "MinkLoc + half-turned map";
+/// The same on the subsampled sets.
+pub const METHOD_HALF_TURN_SUBSAMPLED: &str = "MinkLoc + half-turned map (subsampled)";
 
 /// The trainer with the LiDAR values of the paper (../shared/reference.md, "Training"):
 /// 80 epochs, LR ×0.1 at 50, Adam lr 1e-3 / weight decay 1e-4, batches 32 → 64.
@@ -131,6 +135,12 @@ pub struct LidarEvalConfig {
     pub rotation_seed: u64,
     /// Also evaluate every set with randomly rotated queries (embeds the queries twice).
     pub rotated_queries: bool,
+    /// Also evaluate with every map scan described twice, as recorded and rotated by 180°
+    /// about z (as seen driving the other way), a query ranking each map scan by the nearer
+    /// of its two descriptors (method [`METHOD_HALF_TURN`]; embeds the map twice). Not in
+    /// the paper: for revisits driven in the opposite direction, which the polar MinkLoc
+    /// does not match (its descriptor is not rotation invariant).
+    pub half_turn_map: bool,
     /// Plot size.
     pub plot: PlotConfig,
 }
@@ -142,6 +152,7 @@ impl Default for LidarEvalConfig {
             batch_size: 16,
             rotation_seed: 1,
             rotated_queries: true,
+            half_turn_map: false,
             plot: PlotConfig::default(),
         }
     }
@@ -165,8 +176,14 @@ pub struct TrainLidarConfig {
     pub eval: LidarEvalConfig,
     /// Synthetic default dataset.
     pub synthetic: LidarSyntheticConfig,
-    /// Use at most this many training readings (0: all), taken evenly along the list.
+    /// Use at most this many training readings (0: all), taken evenly along the list
+    /// (after the validation stretch is held out).
     pub max_train_readings: usize,
+    /// Fraction of the training traversals held out to monitor the validation loss: the
+    /// last `val_fraction` of the first traversal's readings (one stretch of road) and
+    /// every reading of the other traversals within the tuples' non-negative radius of it
+    /// ([`split_validation`]). 0: no validation loss. The evaluation sets are never used.
+    pub val_fraction: f64,
 }
 
 impl Default for TrainLidarConfig {
@@ -183,6 +200,7 @@ impl Default for TrainLidarConfig {
             eval: LidarEvalConfig::default(),
             synthetic: LidarSyntheticConfig::default(),
             max_train_readings: 0,
+            val_fraction: 0.1,
         }
     }
 }
@@ -255,6 +273,12 @@ impl TrainLidarConfig {
             .map_err(|e| bad(format!("[preprocess] {e}")))?;
         if self.eval.batch_size == 0 {
             return Err(bad("[eval] batch_size must be at least 1".into()));
+        }
+        if !(0.0..0.5).contains(&self.val_fraction) {
+            return Err(bad(format!(
+                "val_fraction {} must be in [0, 0.5)",
+                self.val_fraction
+            )));
         }
         Ok(())
     }
@@ -373,14 +397,14 @@ pub fn run(req: &TrainLidarRequest) -> Result<TrainLidarReport> {
 
     let tuples_path = train_tuples_path(&data_root, DatasetKind::Mulran, Sensor::Lidar);
     let train_tuples = TrainingTuples::load(&tuples_path, &cfg.prepare.tuples)?;
-    let (train_readings, train_place) = subset(&train_tuples, cfg.max_train_readings)?;
+    let (train_all, val_readings) = split_validation(
+        &train_tuples.readings,
+        cfg.val_fraction,
+        train_tuples.params.non_negative_radius_m,
+    );
+    let (train_readings, train_place) =
+        subset(&train_all, train_tuples.params, cfg.max_train_readings)?;
     let sets = load_lidar_sets(&data_root, cfg)?;
-    let val_readings: Vec<Reading> = sets
-        .iter()
-        .find(|s| s.name.eq_ignore_ascii_case("sejong"))
-        .or(sets.first())
-        .map(|s| s.map.iter().chain(&s.query).cloned().collect())
-        .unwrap_or_default();
     let val_place = place_tuples(&TrainingTuples::build(&val_readings, cfg.prepare.tuples)?)?;
     log::info!(
         "train-lidar: {} training readings, {} validation readings",
@@ -508,14 +532,51 @@ pub fn load_lidar_sets(root: &Path, cfg: &TrainLidarConfig) -> Result<Vec<Evalua
     }
 }
 
-fn subset(t: &TrainingTuples, max: usize) -> Result<(Vec<Reading>, PlaceTuples)> {
-    if max == 0 || t.len() <= max {
-        return Ok((t.readings.clone(), place_tuples(t)?));
+/// Splits training readings into (training, validation) by place: the validation part is
+/// the last `fraction` (by time) of the first traversal's readings, a stretch of road, plus
+/// every reading of any traversal within `radius_m` of one of them; the rest trains.
+/// `fraction` 0 holds nothing out.
+pub fn split_validation(
+    readings: &[Reading],
+    fraction: f64,
+    radius_m: f64,
+) -> (Vec<Reading>, Vec<Reading>) {
+    let Some(first) = readings.first().map(|r| r.sequence_dir.clone()) else {
+        return (Vec::new(), Vec::new());
+    };
+    let mut own: Vec<&Reading> = readings
+        .iter()
+        .filter(|r| r.sequence_dir == first)
+        .collect();
+    own.sort_by_key(|r| r.timestamp.value);
+    let n_held = (own.len() as f64 * fraction).round() as usize;
+    if n_held == 0 {
+        return (readings.to_vec(), Vec::new());
     }
-    let keep: Vec<usize> = (0..max).map(|i| i * t.len() / max).collect();
-    let readings: Vec<Reading> = keep.iter().map(|&i| t.readings[i].clone()).collect();
-    let sub = TrainingTuples::build(&readings, t.params)?;
-    Ok((readings, place_tuples(&sub)?))
+    let anchors: Vec<[f64; 2]> = own[own.len() - n_held..].iter().map(|r| r.xy()).collect();
+    let r2 = radius_m * radius_m;
+    readings.iter().cloned().partition(|r| {
+        let p = r.xy();
+        !anchors
+            .iter()
+            .any(|a| (a[0] - p[0]).powi(2) + (a[1] - p[1]).powi(2) <= r2)
+    })
+}
+
+fn subset(
+    readings: &[Reading],
+    params: radarloc_datasets::TupleConfig,
+    max: usize,
+) -> Result<(Vec<Reading>, PlaceTuples)> {
+    let keep: Vec<Reading> = if max == 0 || readings.len() <= max {
+        readings.to_vec()
+    } else {
+        (0..max)
+            .map(|i| readings[i * readings.len() / max].clone())
+            .collect()
+    };
+    let sub = TrainingTuples::build(&keep, params)?;
+    Ok((keep, place_tuples(&sub)?))
 }
 
 fn place_tuples(t: &TrainingTuples) -> Result<PlaceTuples> {
@@ -778,6 +839,24 @@ fn evaluate_set(
             eval.evaluate_descriptors(&map, &Descriptors::new("query descriptors", rotated, dim)?)?,
         )?;
     }
+    let half_turned = if cfg.eval.half_turn_map {
+        let turned = descriptors(
+            enc,
+            &set.map,
+            Some(&vec![std::f32::consts::PI; set.map.len()]),
+            cfg,
+            speed,
+        )?;
+        let ranks = half_turn_rankings(&map_d, &turned, &q_d, dim, rc.max_n)?;
+        report.push(
+            METHOD_HALF_TURN,
+            QueryRotation::None,
+            eval.evaluate_rankings(&ranks)?,
+        )?;
+        Some(turned)
+    } else {
+        None
+    };
     let mut out = vec![report];
     if let Some(spec) = subsample {
         let mk = even_subsample(set.map.len(), spec.map);
@@ -803,6 +882,20 @@ fn evaluate_set(
             QueryRotation::None,
             sub_eval.evaluate_descriptors(&sub_map, &sub_q)?,
         )?;
+        if let Some(turned) = &half_turned {
+            let ranks = half_turn_rankings(
+                &rows(&map_d, dim, &mk),
+                &rows(turned, dim, &mk),
+                &rows(&q_d, dim, &qk),
+                dim,
+                rc.max_n,
+            )?;
+            sub.push(
+                METHOD_HALF_TURN_SUBSAMPLED,
+                QueryRotation::None,
+                sub_eval.evaluate_rankings(&ranks)?,
+            )?;
+        }
         log::info!(
             "{}: LiDAR subsampled {} → {} map, {} → {} queries",
             set.name,
@@ -821,6 +914,50 @@ fn evaluate_set(
         t.elapsed().as_secs_f64()
     );
     Ok(out)
+}
+
+/// Rankings (up to `max_n` map scans per query) over a map described twice, as recorded
+/// (`map`) and half-turned (`turned`), both row-major `(len, dim)`: each map scan ranks by the
+/// nearer of its two descriptors.
+pub fn half_turn_rankings(
+    map: &[f32],
+    turned: &[f32],
+    queries: &[f32],
+    dim: usize,
+    max_n: usize,
+) -> Result<Vec<Vec<usize>>> {
+    if map.len() != turned.len() || dim == 0 {
+        return Err(ExperimentError::Invalid(format!(
+            "half-turned map: {} and {} values of dimension {dim}",
+            map.len(),
+            turned.len()
+        )));
+    }
+    let n = map.len() / dim;
+    let mut both = map.to_vec();
+    both.extend_from_slice(turned);
+    let index = DescriptorIndex::new(Descriptors::new("map descriptors", both, dim)?)?;
+    let nb = index.search(
+        &Descriptors::new("query descriptors", queries.to_vec(), dim)?,
+        2 * max_n,
+    )?;
+    Ok((0..nb.num_queries())
+        .map(|q| {
+            let mut seen = vec![false; n];
+            let mut r = Vec::with_capacity(max_n);
+            for &i in nb.indices(q) {
+                let m = i % n;
+                if !seen[m] {
+                    seen[m] = true;
+                    r.push(m);
+                    if r.len() == max_n {
+                        break;
+                    }
+                }
+            }
+            r
+        })
+        .collect())
 }
 
 fn fmt_recall(v: Option<f64>) -> String {
@@ -876,6 +1013,78 @@ fn write_reports(dir: &Path, report: &TrainLidarReport, cfg: &TrainLidarConfig) 
 mod tests {
     use super::*;
     use radarloc_lidar_net::QuantizerConfig;
+
+    fn reading(seq: &str, t: i64, x: f64) -> Reading {
+        let ts = radarloc_datasets::TaggedTimestamp {
+            value: t,
+            unit: radarloc_datasets::TimeUnit::Nanoseconds,
+        };
+        Reading {
+            sensor: Sensor::Lidar,
+            timestamp: ts,
+            pose_timestamp: ts,
+            x,
+            y: 0.0,
+            path: PathBuf::from(format!("/d/{seq}/Ouster/{t}.bin")),
+            sequence_dir: PathBuf::from(format!("/d/{seq}")),
+            azimuths: None,
+        }
+    }
+
+    #[test]
+    fn validation_is_a_held_out_stretch_of_the_training_traversals() {
+        // Two traversals of one 200 m road, a reading every 2 m; the second listed first
+        // in time order reversed, to check the split sorts by time.
+        let mut rs: Vec<Reading> = (0..100)
+            .map(|i| reading("Seq01", i, 2.0 * i as f64))
+            .collect();
+        rs.extend(
+            (0..100)
+                .rev()
+                .map(|i| reading("Seq02", 1000 + i, 2.0 * i as f64 + 1.0)),
+        );
+        let (train, val) = split_validation(&rs, 0.1, 20.0);
+        assert_eq!(train.len() + val.len(), rs.len());
+        // The last 10 readings of Seq01 (x 180..198) and everything within 20 m of them.
+        assert!(
+            val.iter().all(|r| r.x >= 160.0),
+            "{:?}",
+            val.iter().map(|r| r.x).collect::<Vec<_>>()
+        );
+        assert!(train.iter().all(|r| r.x < 160.0));
+        assert!(val.iter().any(|r| r.sequence_name() == "Seq02"));
+        assert_eq!(
+            val.iter().filter(|r| r.sequence_name() == "Seq01").count(),
+            20
+        );
+        // Fraction 0 holds nothing out; the defaults hold out 10 %.
+        let (all, none) = split_validation(&rs, 0.0, 20.0);
+        assert_eq!((all.len(), none.len()), (rs.len(), 0));
+        assert_eq!(TrainLidarConfig::default().val_fraction, 0.1);
+        let mut bad = TrainLidarConfig::default();
+        bad.val_fraction = 0.7;
+        assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn half_turned_map_ranks_each_scan_once_by_its_nearer_descriptor() {
+        // Three map scans in 2-D descriptor space, as recorded and half-turned.
+        let map = [0.0, 0.0, 10.0, 0.0, 0.0, 10.0];
+        let turned = [5.0, 5.0, -10.0, 0.0, 0.0, -10.0];
+        // Query 0 sits on scan 2's half-turned descriptor, query 1 on scan 1 as recorded.
+        let q = [0.0, -9.0, 9.0, 0.5];
+        let r = half_turn_rankings(&map, &turned, &q, 2, 3).unwrap();
+        assert_eq!(r.len(), 2);
+        // Scan 2 (turned, distance 1) before scan 0 (recorded, 9) before scan 1 (turned, 13.5).
+        assert_eq!(r[0], vec![2, 0, 1]);
+        assert_eq!(r[1], vec![1, 0, 2]);
+        // max_n cuts the list; each scan appears once.
+        assert_eq!(
+            half_turn_rankings(&map, &turned, &q, 2, 1).unwrap()[0],
+            vec![2]
+        );
+        assert!(half_turn_rankings(&map, &turned[..4], &q, 2, 3).is_err());
+    }
 
     #[test]
     fn even_subsample_spreads_indices() {

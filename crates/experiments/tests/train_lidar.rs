@@ -133,7 +133,13 @@ fn train_lidar_runs_end_to_end_and_resumes() {
     };
     let report = run(&req).unwrap();
     assert_eq!(report.epochs, 2);
-    assert!(report.train_readings >= 14, "{}", report.train_readings);
+    // 14 training readings; the validation loss uses a held-out stretch of them (the last
+    // 10 % of Sejong01, one scan, and the Sejong02 scan 1 m beside it), not the evaluation set.
+    assert_eq!(
+        (report.train_readings, report.val_readings),
+        (12, 2),
+        "{report:?}"
+    );
     assert!(report.timings.train_scans_per_s > 0.0);
     assert!(report.timings.eval_network_ms_per_scan > 0.0);
     assert!(report.timings.eval_mean_voxels > 10.0);

@@ -7,7 +7,13 @@
 //! 4. random block erasing (p 0.4): an axis-aligned block (2–33 % of the x–y extent's area,
 //!    aspect ratio 0.3–3.3, as `RemoveRandomBlock` of MinkLoc3D) loses its points;
 //! 5. random rotation about z: uniform in ±180°;
-//! 6. random axis flip: x and y each mirrored with probability 0.25.
+//! 6. random axis flip: x and y each mirrored with probability 0.25;
+//! 7. (not in the paper, off by default) a horizontal shift uniform in a disc of radius
+//!    `shift_xy_max_m`, applied after the translation: a revisit driven in another lane
+//!    sees the scene shifted by metres, which a polar quantiser does not forgive;
+//! 8. (not in the paper, off by default) a half turn: with probability
+//!    `half_turn_probability` the cloud is also rotated by 180° about z (after 5), as a
+//!    revisit driven in the opposite direction sees it.
 //!
 //! Unlike the original (which moves removed points to the origin), removed points are
 //! dropped. An augmentation never removes every point: at least one point is kept.
@@ -42,6 +48,10 @@ pub struct PointAugmentConfig {
     pub max_rotation_deg: f32,
     /// Probabilities of mirroring x, y and z.
     pub flip_probabilities: [f32; 3],
+    /// Radius of a uniform horizontal shift of the cloud, metres (0: off, the paper).
+    pub shift_xy_max_m: f32,
+    /// Probability of an extra 180° rotation about z (0: off, the paper).
+    pub half_turn_probability: f32,
 }
 
 impl Default for PointAugmentConfig {
@@ -56,6 +66,8 @@ impl Default for PointAugmentConfig {
             block_ratio: [0.3, 3.3],
             max_rotation_deg: 180.0,
             flip_probabilities: [0.25, 0.25, 0.0],
+            shift_xy_max_m: 0.0,
+            half_turn_probability: 0.0,
         }
     }
 }
@@ -79,6 +91,12 @@ impl PointAugmentConfig {
         }
         if !nonneg(self.translation_sigma) {
             return bad("translation_sigma", "must be finite and ≥ 0".into());
+        }
+        if !(nonneg(self.shift_xy_max_m) && self.shift_xy_max_m <= 100.0) {
+            return bad("shift_xy_max_m", "must be in [0, 100] m".into());
+        }
+        if !prob(self.half_turn_probability) {
+            return bad("half_turn_probability", "must be in [0, 1]".into());
         }
         if !prob(self.block_probability) {
             return bad("block_probability", "must be in [0, 1]".into());
@@ -157,6 +175,22 @@ pub fn translate<R: Rng>(points: &mut [[f32; 3]], sigma: f32, rng: &mut R) {
     }
 }
 
+/// Shifts every point by one offset drawn uniformly in the horizontal disc of radius
+/// `max_m` (z unchanged); returns the offset. Draws nothing when `max_m` is 0.
+pub fn shift_xy<R: Rng>(points: &mut [[f32; 3]], max_m: f32, rng: &mut R) -> [f32; 2] {
+    if max_m <= 0.0 {
+        return [0.0, 0.0];
+    }
+    let r = max_m * rng.random::<f32>().sqrt();
+    let a = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+    let t = [r * a.cos(), r * a.sin()];
+    for p in points {
+        p[0] += t[0];
+        p[1] += t[1];
+    }
+    t
+}
+
 /// With probability `cfg.block_probability`, erases the points of one random block of
 /// the x–y extent (all heights). Keeps the cloud if the block would take every point.
 pub fn erase_block<R: Rng>(points: &mut Vec<[f32; 3]>, cfg: &PointAugmentConfig, rng: &mut R) {
@@ -200,6 +234,19 @@ pub fn random_rotation<R: Rng>(points: &mut [[f32; 3]], max_deg: f32, rng: &mut 
     a
 }
 
+/// With probability `p`, rotates by 180° about z; returns whether it did. Draws nothing
+/// when `p` is 0.
+pub fn random_half_turn<R: Rng>(points: &mut [[f32; 3]], p: f32, rng: &mut R) -> bool {
+    if p <= 0.0 || rng.random::<f32>() >= p {
+        return false;
+    }
+    for q in points.iter_mut() {
+        q[0] = -q[0];
+        q[1] = -q[1];
+    }
+    true
+}
+
 /// Mirrors each axis with its probability; returns which axes were flipped.
 pub fn random_flip<R: Rng>(
     points: &mut [[f32; 3]],
@@ -225,7 +272,9 @@ pub fn augment<R: Rng>(points: &mut Vec<[f32; 3]>, cfg: &PointAugmentConfig, rng
     jitter(points, cfg.jitter_sigma, cfg.jitter_clip, rng);
     remove_random_points(points, cfg.remove_max_fraction, rng);
     translate(points, cfg.translation_sigma, rng);
+    shift_xy(points, cfg.shift_xy_max_m, rng);
     erase_block(points, cfg, rng);
     random_rotation(points, cfg.max_rotation_deg, rng);
+    random_half_turn(points, cfg.half_turn_probability, rng);
     random_flip(points, cfg.flip_probabilities, rng);
 }

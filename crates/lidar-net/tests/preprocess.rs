@@ -1,7 +1,7 @@
 //! Preprocessing and augmentation on hand-made clouds and on the real KITTI scan.
 
 use radarloc_lidar_net::augment::{
-    erase_block, jitter, random_flip, random_rotation, remove_random_points, translate,
+    erase_block, jitter, random_flip, random_rotation, remove_random_points, shift_xy, translate,
 };
 use radarloc_lidar_net::{
     augment, preprocess, quantize, remove_ground, LidarNetError, PointAugmentConfig,
@@ -218,6 +218,42 @@ fn translation_moves_every_point_by_one_offset() {
             assert!((a[k] - b[k] - t[k]).abs() < 1e-5);
         }
     }
+}
+
+#[test]
+fn horizontal_shift_stays_in_its_disc_and_is_off_by_default() {
+    let base = grid(5, 0.5);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut longest = 0.0f32;
+    for _ in 0..200 {
+        let mut p = base.clone();
+        let t = shift_xy(&mut p, 5.0, &mut rng);
+        let r = (t[0] * t[0] + t[1] * t[1]).sqrt();
+        assert!(r <= 5.0 + 1e-4, "{t:?}");
+        longest = longest.max(r);
+        for (a, b) in p.iter().zip(&base) {
+            assert!((a[0] - b[0] - t[0]).abs() < 1e-4 && (a[1] - b[1] - t[1]).abs() < 1e-4);
+            assert_eq!(a[2], b[2], "z is not shifted");
+        }
+    }
+    // Uniform in the disc: some shifts reach the outer ring.
+    assert!(longest > 4.5, "{longest}");
+    // Off (the paper default): nothing moves and no random number is drawn.
+    assert_eq!(PointAugmentConfig::default().shift_xy_max_m, 0.0);
+    let mut a = ChaCha8Rng::seed_from_u64(5);
+    let mut p = base.clone();
+    assert_eq!(shift_xy(&mut p, 0.0, &mut a), [0.0, 0.0]);
+    assert_eq!(p, base);
+    let mut b = ChaCha8Rng::seed_from_u64(5);
+    assert_eq!(
+        rand::Rng::random::<u64>(&mut a),
+        rand::Rng::random::<u64>(&mut b)
+    );
+    let bad = PointAugmentConfig {
+        shift_xy_max_m: -1.0,
+        ..PointAugmentConfig::default()
+    };
+    assert!(bad.validate().is_err());
 }
 
 #[test]
