@@ -1061,8 +1061,10 @@ mod tests {
         let (all, none) = split_validation(&rs, 0.0, 20.0);
         assert_eq!((all.len(), none.len()), (rs.len(), 0));
         assert_eq!(TrainLidarConfig::default().val_fraction, 0.1);
-        let mut bad = TrainLidarConfig::default();
-        bad.val_fraction = 0.7;
+        let bad = TrainLidarConfig {
+            val_fraction: 0.7,
+            ..TrainLidarConfig::default()
+        };
         assert!(bad.validate().is_err());
     }
 
