@@ -18,6 +18,9 @@
 //! It also prints the batch-norm running statistics, GeM p, and how often each map scan is
 //! the (wrong) top-1 of a failed query (hubs).
 
+// The experiments crate's error type is large; this example only propagates it.
+#![allow(clippy::result_large_err)]
+
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -306,7 +309,7 @@ fn main() -> AnyResult<()> {
             )?;
         }
         let mut h: Vec<(usize, usize)> = hubs.into_iter().collect();
-        h.sort_by(|a, b| b.1.cmp(&a.1));
+        h.sort_by_key(|&(_, count)| std::cmp::Reverse(count));
         println!(
             "{}: {n} queries, R@1 5 m {:.3}; most frequent wrong top-1 map scans {:?}",
             set.name,
