@@ -1,8 +1,9 @@
 //! `train-lidar`: the LiDAR branch of the paper. Train MinkLoc on the Sejong training split
-//! (outside the test regions) through the same generic trainer as RadarLoc, then evaluate
-//! it on every LiDAR evaluation set, with and without randomly rotated queries; optionally
-//! also on evaluation sets subsampled to given sizes (the radar sets' sizes, for
-//! `compare-radar-lidar`).
+//! (outside the test regions) through the same generic trainer as RadarLoc, monitoring the
+//! loss on a held-out stretch of that split ([`split_validation`]), then evaluate it on
+//! every LiDAR evaluation set, with and without randomly rotated queries (and, with
+//! `[eval] half_turn_map`, with half-turned map scans); optionally also on evaluation sets
+//! subsampled to given sizes (the radar sets' sizes, for `compare-radar-lidar`).
 //!
 //! With no data root the synthetic default (`small`, radar + LiDAR, MulRan presets) is
 //! generated into `<repo>/data/synthetic-small-lidar` if absent, and prepared. A run

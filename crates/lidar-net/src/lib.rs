@@ -4,7 +4,8 @@
 //!   MulRan), polar (1° × 0.3 m × 0.2 m) and Cartesian quantisers, range limits; the
 //!   result is a [`VoxelCloud`] whose every voxel has the constant feature 1.
 //! * [`augment`]: seeded training augmentation (jitter, point removal, translation, block
-//!   erasing, rotation about z, axis flip).
+//!   erasing, rotation about z, axis flip; off by default and not in the paper: a horizontal
+//!   shift and a half turn).
 //!
 //! * [`model`]: [`MinkLoc`] (conv0 5³, seven stride-2 levels with ECA basic blocks, a
 //!   top-down head from levels 5–7 to 256 channels, GeM) on the `sparse` crate, in train
