@@ -16,6 +16,8 @@
 //! `SPARSE_BENCH_SEED=g` seeds the single convs' backward with the random `g` through a seed
 //! node instead of candle's own root gradient of ones (same FLOPs, one more candle
 //! `zeros_like` + `add` the size of the output).
+//! The last column is the process's minor page faults per timed run (0 once glibc keeps freed
+//! memory: the case's buffers are reused, not faulted in again).
 //! Like the project's CLI (`cargo xtask`), the benchmark sets `CANDLE_NUM_THREADS=1` (candle's
 //! element-wise pool off) unless it is set, and keeps freed memory in glibc's heap unless
 //! malloc is tuned through the environment (any `GLIBC_TUNABLES`, e.g. the no-op
@@ -125,6 +127,17 @@ fn cpu_ns() -> u64 {
         }
     }
     t
+}
+
+/// Minor page faults of this process so far (`/proc/self/stat`, field 10).
+fn minflt() -> u64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            s.rsplit_once(')')
+                .and_then(|(_, r)| r.split_whitespace().nth(7)?.parse().ok())
+        })
+        .unwrap_or(0)
 }
 
 fn randn(n: usize, seed: u64) -> Vec<f32> {
@@ -424,6 +437,7 @@ fn main() -> Result<()> {
         .unwrap_or(11);
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
     let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
+    let mut faults: Vec<Vec<f64>> = vec![Vec::new(); cases.len()];
     for case in &cases {
         (case.run)()?; // warm-up
     }
@@ -437,10 +451,11 @@ fn main() -> Result<()> {
             if !cold {
                 (case.run)()?;
             }
-            let (t, c) = (Instant::now(), cpu_ns());
+            let (f0, t, c) = (minflt(), Instant::now(), cpu_ns());
             (case.run)()?;
             times[i].push(t.elapsed().as_secs_f64() * 1e3);
             cpu[i].push((cpu_ns() - c) as f64 / 1e6);
+            faults[i].push((minflt() - f0) as f64);
         }
     }
     let spconv = spconv_figures()?;
@@ -456,9 +471,9 @@ fn main() -> Result<()> {
         "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; \
          ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
     );
-    println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) |");
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
-    for ((case, t), c) in cases.iter().zip(times).zip(cpu) {
+    println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) | page faults |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (((case, t), c), pf) in cases.iter().zip(times).zip(cpu).zip(faults) {
         let stat = |v: Vec<f64>| {
             if use_min {
                 v.into_iter().fold(f64::INFINITY, f64::min)
@@ -479,8 +494,9 @@ fn main() -> Result<()> {
         let (sp, ratio) = cell(&case.key, m);
         let (sp1, ratio1) = cell(&format!("{} 1t", case.key), mc);
         println!(
-            "| {} | {m:.2} ms | {mc:.2} ms | {gf} | {sp} | {ratio} | {sp1} | {ratio1} |",
-            case.label
+            "| {} | {m:.2} ms | {mc:.2} ms | {gf} | {sp} | {ratio} | {sp1} | {ratio1} | {:.0} |",
+            case.label,
+            stat(pf)
         );
     }
     Ok(())

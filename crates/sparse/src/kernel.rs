@@ -611,6 +611,131 @@ fn weight_grad_blocked(rb: &RuleBook, x: &[f32], cin: usize, dy: &[f32], cout: u
         )
 }
 
+/// Pairs per sub-chunk of [`conv_backward_fused`]: the sub-chunk's gathered `dy` rows and its
+/// `x` rows (≤ 64 · 4 · (64 + 64) bytes = 32 KiB) stay in L1 between the input-gradient tile
+/// that reads them and the weight-gradient tiles that read them again once per channel group.
+const FUSED_SUB: usize = 64;
+
+/// Whether [`conv_backward_fused`] handles these channel counts (both register-tiled kernels
+/// apply and a per-thread weight gradient is small).
+pub(crate) fn fused_backward_applies(cin: usize, cout: usize) -> bool {
+    cin > 0
+        && cout > 0
+        && cin.is_multiple_of(16)
+        && cout.is_multiple_of(16)
+        && cin * cout <= 64 * 64
+}
+
+/// Input *and* weight gradient of the conv over `rb`'s reverse direction in one parallel
+/// pass. `rb` is the backward rule book (grouped by the conv's input rows: its `inp` index
+/// `dy`, its `out` index `x` / `dx`), `w` the conv's weights `(kvol, cin, cout)` as stored.
+/// Returns `(dx (n_in × cin), dW (kvol · cin · cout))`.
+///
+/// Tasks own blocks of input rows, as in [`conv_rules`] over `rb`: the `dx` rows of a block are
+/// written by that task only (race-free). For every offset the block's pairs are taken in
+/// sub-chunks of [`FUSED_SUB`]: the input-gradient tile gathers their `dy` rows, then the
+/// weight-gradient tiles read the same `dy` rows and the block's `x` rows from L1 into a
+/// per-thread `dW` (summed at the end), so `x` and `dy` are streamed from memory once instead
+/// of once per gradient. Callers check [`fused_backward_applies`].
+pub(crate) fn conv_backward_fused(
+    rb: &RuleBook,
+    x: &[f32],
+    cin: usize,
+    dy: &[f32],
+    cout: usize,
+    w: &[f32],
+) -> (Vec<f32>, Vec<f32>) {
+    debug_assert!(fused_backward_applies(cin, cout));
+    let (wk, kvol, n) = (cin * cout, rb.kvol, rb.n_out);
+    assert!(
+        x.len() == n * cin && dy.len() == rb.n_in * cout && w.len() == kvol * wk,
+        "conv_backward_fused: operand sizes"
+    );
+    if n == 0 {
+        return (Vec::new(), vec![0f32; kvol * wk]);
+    }
+    // the input-gradient tile reads W_kᵀ (cout × cin) row-major
+    let mut wt = vec![0f32; kvol * wk];
+    for (dst, src) in wt.chunks_exact_mut(wk).zip(w.chunks_exact(wk)) {
+        transpose(src, cin, cout, dst);
+    }
+    let bs = block_rows(n, cin);
+    let mut dx: Vec<f32> = Vec::with_capacity(n * cin);
+    let dw = dx.spare_capacity_mut()[..n * cin]
+        .par_chunks_mut(bs * cin)
+        .enumerate()
+        .fold(
+            || vec![0f32; kvol * wk],
+            |mut acc, (bi, c)| {
+                for e in c.iter_mut() {
+                    e.write(0.0);
+                }
+                // SAFETY: every element of `c` was initialised just above
+                let dxb = unsafe {
+                    std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len())
+                };
+                let lo = bi * bs;
+                let hi = lo + dxb.len() / cin;
+                if let Some(id) = rb.identity {
+                    // pairs (r, r): rows lo..hi of dy, x and dx
+                    let (xb, db) = (&x[lo * cin..hi * cin], &dy[lo * cout..hi * cout]);
+                    matmul(
+                        hi - lo,
+                        cin,
+                        cout,
+                        dxb,
+                        cin,
+                        false,
+                        db,
+                        cout,
+                        1,
+                        &wt[id * wk..(id + 1) * wk],
+                        cin,
+                        1,
+                    );
+                    matmul(
+                        cin,
+                        cout,
+                        hi - lo,
+                        &mut acc[id * wk..(id + 1) * wk],
+                        cout,
+                        true,
+                        xb,
+                        1,
+                        cin,
+                        db,
+                        cout,
+                        1,
+                    );
+                }
+                for k in 0..kvol {
+                    let r = rb.range_for(k, lo, hi);
+                    let (wtk, part) = (&wt[k * wk..(k + 1) * wk], &mut acc[k * wk..(k + 1) * wk]);
+                    let mut a = r.start;
+                    while a < r.end {
+                        let b = (a + FUSED_SUB).min(r.end);
+                        // dy rows (the conv's outputs) and x / dx rows (its inputs)
+                        let (orows, irows) = (&rb.inp[a..b], &rb.out[a..b]);
+                        pairs_direct(dxb, lo, dy, cout, wtk, cin, orows, irows);
+                        wgrad_direct(part, x, cin, dy, cout, irows, orows);
+                        a = b;
+                    }
+                }
+                acc
+            },
+        )
+        .reduce(
+            || vec![0f32; kvol * wk],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                a
+            },
+        );
+    // SAFETY: the chunks cover `0..n · cin` and each was initialised
+    unsafe { dx.set_len(n * cin) };
+    (dx, dw)
+}
+
 /// Weight gradient: `dW_k (cin × cout) = gather_k(x)ᵀ · gather_k(dy)` over the pairs of `rb`
 /// (input rows index `x`, output rows index `dy`). Returns `kvol · cin · cout` values.
 pub(crate) fn conv_weight_grad(

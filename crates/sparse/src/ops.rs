@@ -2,7 +2,7 @@
 //! all carrying the same `Arc<KernelMap>`.
 
 use crate::eltwise::{bn_backward, bn_forward, with_f32, BnParams};
-use crate::kernel::{conv_rules, conv_weight_grad};
+use crate::kernel::{conv_backward_fused, conv_rules, conv_weight_grad, fused_backward_applies};
 use crate::kmap::{KernelMap, RuleBook};
 use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use std::sync::Arc;
@@ -89,6 +89,32 @@ impl CustomOp2 for SparseConvOp {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let grad = grad.contiguous()?;
+        if x.track_op() && w.track_op() {
+            let (_, b) = rules(&self.map, self.dir);
+            let (ci, co) = check_w(self.name(), w.dims(), b.kvol)?;
+            if fused_backward_applies(ci, co) {
+                if x.dims() != [b.n_out, ci] || grad.dims() != [b.n_in, co] {
+                    bail!(
+                        "{}: backward expects x ({}, {ci}) and dy ({}, {co}), got {:?} and {:?}",
+                        self.name(),
+                        b.n_out,
+                        b.n_in,
+                        x.dims(),
+                        grad.dims()
+                    )
+                }
+                let (dx, dw) = with_f32(x, |xd| {
+                    with_f32(&grad, |g| {
+                        with_f32(w, |wd| conv_backward_fused(b, xd, ci, g, co, wd))
+                    })
+                })???;
+                let dev = x.device();
+                return Ok((
+                    Some(Tensor::from_vec(dx, (b.n_out, ci), dev)?),
+                    Some(Tensor::from_vec(dw, (b.kvol, ci, co), dev)?),
+                ));
+            }
+        }
         let dx = if x.track_op() {
             Some(grad.apply_op2_no_bwd(
                 w,
@@ -332,17 +358,28 @@ impl CustomOp3 for ConvBnOp {
         // SAFETY: `bn_backward` wrote all `n_out · c_out` elements
         unsafe { dz.set_len(f.n_out * co) };
         let dev = x.device();
-        let dx = if x.track_op() {
-            let d = with_f32(w, |wd| conv_rules(b, &dz, co, wd, ci, true))?;
-            Some(Tensor::from_vec(d, (f.n_in, ci), dev)?)
+        let (dx, dw) = if x.track_op() && w.track_op() && fused_backward_applies(ci, co) {
+            let (d, e) = with_f32(x, |xd| {
+                with_f32(w, |wd| conv_backward_fused(b, xd, ci, &dz, co, wd))
+            })??;
+            (
+                Some(Tensor::from_vec(d, (f.n_in, ci), dev)?),
+                Some(Tensor::from_vec(e, (f.kvol, ci, co), dev)?),
+            )
         } else {
-            None
-        };
-        let dw = if w.track_op() {
-            let d = with_f32(x, |xd| conv_weight_grad(f, xd, ci, &dz, co))?;
-            Some(Tensor::from_vec(d, (f.kvol, ci, co), dev)?)
-        } else {
-            None
+            let dx = if x.track_op() {
+                let d = with_f32(w, |wd| conv_rules(b, &dz, co, wd, ci, true))?;
+                Some(Tensor::from_vec(d, (f.n_in, ci), dev)?)
+            } else {
+                None
+            };
+            let dw = if w.track_op() {
+                let d = with_f32(x, |xd| conv_weight_grad(f, xd, ci, &dz, co))?;
+                Some(Tensor::from_vec(d, (f.kvol, ci, co), dev)?)
+            } else {
+                None
+            };
+            (dx, dw)
         };
         let dgb = if gb.track_op() {
             Some(Tensor::from_vec([dgamma, dbeta].concat(), (2, co), dev)?)

@@ -524,6 +524,10 @@ fn parallel_scatter_is_race_free_at_several_thread_counts() -> Result<()> {
             check_conv(coords.clone(), 2, 3, 1, 8, 8, 60)?;
             check_conv(coords.clone(), 2, 2, 2, 8, 8, 61)?;
             check_conv(coords.clone(), 2, 3, 1, 16, 16, 62)?;
+            // the fused input + weight gradient pass (channels multiples of 16), at the
+            // benchmark's 2×2×2 stride-2 32 → 64 shape and a submanifold one
+            check_conv(coords.clone(), 2, 2, 2, 32, 64, 63)?;
+            check_conv(coords.clone(), 2, 3, 1, 32, 16, 64)?;
             Ok(())
         })?;
         // and the forward outputs agree between thread counts to rounding
