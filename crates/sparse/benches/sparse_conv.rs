@@ -16,6 +16,11 @@
 //! `SPARSE_BENCH_SEED=g` seeds the single convs' backward with the random `g` through a seed
 //! node instead of candle's own root gradient of ones (same FLOPs, one more candle
 //! `zeros_like` + `add` the size of the output).
+//! `SPARSE_BENCH_BLOCKS=1` times the cases in spconv's script's order instead (each case on
+//! its own: two warm-up runs, then its `SPARSE_BENCH_ROUNDS` timed runs back to back; spconv's
+//! figures are medians of 9 such repeats after 2 warm-ups): after the batch-8 trunk of the
+//! previous round, one warm-up run does not bring a single conv back to its steady speed
+//! (the b8 stride-2 forward took ≈ 1.9 ms interleaved vs ≈ 1.4 ms in blocks, same binary).
 //! The last column is the process's minor page faults per timed run (0 once glibc keeps freed
 //! memory: the case's buffers are reused, not faulted in again).
 //! Like the project's CLI (`cargo xtask`), the benchmark sets `CANDLE_NUM_THREADS=1` (candle's
@@ -445,17 +450,35 @@ fn main() -> Result<()> {
     // that case's data); the rounds here interleave the cases (so load changes hit all of
     // them alike), and each timed run follows one untimed run of the same case for the same
     // cache state (`SPARSE_BENCH_COLD=1`: no such run, the previous case's data in cache)
+    // `SPARSE_BENCH_BLOCKS=1`: spconv's script's order instead — each case on its own, two
+    // warm-up runs and then all its timed runs back to back, case after case (no other case
+    // between two timed runs of a case; load changes then hit the cases unevenly)
     let cold = std::env::var_os("SPARSE_BENCH_COLD").is_some();
-    for _ in 0..rounds {
+    let blocks = std::env::var_os("SPARSE_BENCH_BLOCKS").is_some();
+    let mut time_one = |i: usize, case: &Case| -> Result<()> {
+        let (f0, t, c) = (minflt(), Instant::now(), cpu_ns());
+        (case.run)()?;
+        times[i].push(t.elapsed().as_secs_f64() * 1e3);
+        cpu[i].push((cpu_ns() - c) as f64 / 1e6);
+        faults[i].push((minflt() - f0) as f64);
+        Ok(())
+    };
+    if blocks {
         for (i, case) in cases.iter().enumerate() {
-            if !cold {
-                (case.run)()?;
-            }
-            let (f0, t, c) = (minflt(), Instant::now(), cpu_ns());
             (case.run)()?;
-            times[i].push(t.elapsed().as_secs_f64() * 1e3);
-            cpu[i].push((cpu_ns() - c) as f64 / 1e6);
-            faults[i].push((minflt() - f0) as f64);
+            (case.run)()?;
+            for _ in 0..rounds {
+                time_one(i, case)?;
+            }
+        }
+    } else {
+        for _ in 0..rounds {
+            for (i, case) in cases.iter().enumerate() {
+                if !cold {
+                    (case.run)()?;
+                }
+                time_one(i, case)?;
+            }
         }
     }
     let spconv = spconv_figures()?;
@@ -467,8 +490,13 @@ fn main() -> Result<()> {
         (true, true) => "minima (cold: no warm-up run before each timed run)",
         (false, true) => "medians (cold: no warm-up run before each timed run)",
     };
+    let order = if blocks {
+        "consecutive runs per case after 2 warm-ups (spconv's order)"
+    } else {
+        "interleaved rounds"
+    };
     println!(
-        "\nsummary: {stat_name} of {rounds} interleaved rounds, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; \
+        "\nsummary: {stat_name} of {rounds} {order}, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; \
          ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
     );
     println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) | page faults |");
