@@ -76,7 +76,14 @@
 //! (8, 4 or 1 input channels × 16–64 output columns): for small `C_in · C_out` (≤ 64 × 64)
 //! per block of output rows over all offsets (the block's `dy` rows stay in cache; one
 //! private gradient per thread, summed at the end), otherwise per offset over pair chunks
-//! (one partial per chunk, summed per offset). Batch norm (+ ReLU), add (+ ReLU) and ReLU are fused custom ops
+//! (one partial per chunk, summed per offset). When both gradients are needed and both
+//! channel counts are multiples of 16 with `C_in · C_out ≤ 64 × 64` (every conv of the
+//! benchmark's single-conv cases; the trunk's up to 64 → 64), they are computed in *one* pass
+//! over the map grouped by input row: a task owns a block of input rows (so its `dx` rows are
+//! written by it alone), and for each offset takes the block's pairs in sub-chunks of 64: the
+//! input-gradient tile gathers their `dy` rows, then the weight-gradient tiles read those rows
+//! and the block's `x` rows again from L1 into a per-thread gradient (`x` and `dy` streamed
+//! from memory once, one parallel region instead of two). Batch norm (+ ReLU), add (+ ReLU) and ReLU are fused custom ops
 //! too, so a network's hot path avoids chains of candle element-wise ops; the batch-norm
 //! backward recomputes the ReLU mask from its input (two arrays read, not three). Outputs are
 //! not zero-filled in a separate pass: conv outputs are zeroed block by block inside the task

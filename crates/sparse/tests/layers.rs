@@ -309,7 +309,13 @@ fn fused_conv_batch_norm_matches_the_chain() -> Result<()> {
         ]);
     }
     let coords: Vec<[i32; 4]> = coords.into_iter().collect();
-    for (k, s, cin, cout) in [(3usize, 1usize, 8usize, 16usize), (2, 2, 5, 7)] {
+    // channel counts of 16s take the one-pass input + weight gradient kernel (both nodes)
+    for (k, s, cin, cout) in [
+        (3usize, 1usize, 8usize, 16usize),
+        (2, 2, 5, 7),
+        (3, 1, 16, 32),
+        (2, 2, 32, 64),
+    ] {
         for (train, relu) in [(true, true), (true, false), (false, true)] {
             // the same parameters in two VarMaps (fused / chain): both update running stats
             let vms = [VarMap::new(), VarMap::new()];
