@@ -21,6 +21,10 @@
 //! figures are medians of 9 such repeats after 2 warm-ups): after the batch-8 trunk of the
 //! previous round, one warm-up run does not bring a single conv back to its steady speed
 //! (the b8 stride-2 forward took ≈ 1.9 ms interleaved vs ≈ 1.4 ms in blocks, same binary).
+//! `SPARSE_BENCH_WARM=n` puts n untimed runs (default 1) before each timed run of the
+//! interleaved rounds: after another case the first few runs of a conv are slower (b8
+//! stride-2 forward ≈ 1.9 ms after one untimed run, 1.4–1.6 ms after four, ≈ 2.5 ms after a
+//! 20 ms sleep — a warm-up of the CPU, not of the data).
 //! The last column is the process's minor page faults per timed run (0 once glibc keeps freed
 //! memory: the case's buffers are reused, not faulted in again).
 //! Like the project's CLI (`cargo xtask`), the benchmark sets `CANDLE_NUM_THREADS=1` (candle's
@@ -455,6 +459,16 @@ fn main() -> Result<()> {
     // between two timed runs of a case; load changes then hit the cases unevenly)
     let cold = std::env::var_os("SPARSE_BENCH_COLD").is_some();
     let blocks = std::env::var_os("SPARSE_BENCH_BLOCKS").is_some();
+    // `SPARSE_BENCH_WARM=n`: n untimed runs before each timed run of the interleaved rounds
+    // (default 1; `SPARSE_BENCH_COLD=1` means 0)
+    let warm: usize = if cold {
+        0
+    } else {
+        std::env::var("SPARSE_BENCH_WARM")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(1)
+    };
     let mut time_one = |i: usize, case: &Case| -> Result<()> {
         let (f0, t, c) = (minflt(), Instant::now(), cpu_ns());
         (case.run)()?;
@@ -474,7 +488,7 @@ fn main() -> Result<()> {
     } else {
         for _ in 0..rounds {
             for (i, case) in cases.iter().enumerate() {
-                if !cold {
+                for _ in 0..warm {
                     (case.run)()?;
                 }
                 time_one(i, case)?;
@@ -491,9 +505,11 @@ fn main() -> Result<()> {
         (false, true) => "medians (cold: no warm-up run before each timed run)",
     };
     let order = if blocks {
-        "consecutive runs per case after 2 warm-ups (spconv's order)"
+        "consecutive runs per case after 2 warm-ups (spconv's order)".to_string()
+    } else if warm == 1 || cold {
+        "interleaved rounds".to_string()
     } else {
-        "interleaved rounds"
+        format!("interleaved rounds, {warm} untimed runs before each timed run")
     };
     println!(
         "\nsummary: {stat_name} of {rounds} {order}, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; \
