@@ -4,7 +4,8 @@
 //!
 //! ```text
 //! cargo run --release -p radarloc-experiments --example lidar_queries -- \
-//!     <run dir with config.toml + checkpoint.safetensors> <data root> <out.csv>
+//!     <run dir with config.toml + checkpoint.safetensors> <data root> <out.csv> \
+//!     [--half-turn [SHIFT_M]]
 //! ```
 //!
 //! Columns: set, query index, timestamp (ns), x, y, points above the ground, voxels,
@@ -14,7 +15,8 @@
 //! the first map scan within 5 m (0-based, −1 if none in the top 25), success@1 at 5 / 10 m,
 //! Ring key success@1 at 5 m at the radar query nearest in time (−1 without radar data).
 //! With `--half-turn`, also Recall@1 with every map scan added a second time rotated by
-//! 180° (as seen driving the other way).
+//! 180° (as seen driving the other way); with `--half-turn SHIFT_M` also half-turned and
+//! moved ±SHIFT_M sideways (as seen from the other lane).
 //! It also prints the batch-norm running statistics, GeM p, and how often each map scan is
 //! the (wrong) top-1 of a failed query (hubs).
 
@@ -171,10 +173,18 @@ fn checks(enc: &LidarEncoder, readings: &[Reading], cfg: &TrainLidarConfig) -> A
 
 fn main() -> AnyResult<()> {
     let args: Vec<String> = std::env::args().collect();
-    if args.len() != 4 && args.len() != 5 {
-        return Err("usage: lidar_queries <run dir> <data root> <out.csv> [--half-turn]".into());
+    if !(4..=6).contains(&args.len()) {
+        return Err(
+            "usage: lidar_queries <run dir> <data root> <out.csv> [--half-turn [SHIFT_M]]".into(),
+        );
     }
     let half_turn = args.get(4).is_some_and(|a| a == "--half-turn");
+    let shift: f32 = match args.get(5) {
+        Some(v) => v
+            .parse()
+            .map_err(|e| format!("SHIFT_M {v:?} is not a number: {e}"))?,
+        None => 0.0,
+    };
     let run = PathBuf::from(&args[1]);
     let root = PathBuf::from(&args[2]);
     let cfg = TrainLidarConfig::from_toml(&run.join(CONFIG_FILE))?;
@@ -225,6 +235,24 @@ fn main() -> AnyResult<()> {
             }
             Ok((d, vox))
         };
+        let embed_shift = |rs: &[Reading], dy: f32| -> AnyResult<Vec<f32>> {
+            let mut d = Vec::new();
+            for chunk in rs.chunks(cfg.eval.batch_size) {
+                let clouds = chunk
+                    .iter()
+                    .map(|r| -> AnyResult<_> {
+                        let mut p = read_cloud(&r.path, &cfg.preprocess)?;
+                        radarloc_lidar_net::preprocess::rotate_z(&mut p, std::f32::consts::PI);
+                        for q in p.iter_mut() {
+                            q[1] += dy;
+                        }
+                        Ok(radarloc_lidar_net::quantize(&p, &cfg.preprocess)?)
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                d.extend(enc.describe(&clouds)?);
+            }
+            Ok(d)
+        };
         let embed = |rs: &[Reading]| embed_at(rs, 0.0);
         let (md, _) = embed(&set.map)?;
         let (qd, qvox) = embed(&set.query)?;
@@ -233,6 +261,11 @@ fn main() -> AnyResult<()> {
             let (mr, _) = embed_at(&set.map, std::f32::consts::PI)?;
             let mut both = md.clone();
             both.extend(mr);
+            if shift > 0.0 {
+                // Half-turned and moved sideways by ±SHIFT_M: as seen from the other lane.
+                both.extend(embed_shift(&set.map, shift)?);
+                both.extend(embed_shift(&set.map, -shift)?);
+            }
             let nm = set.map.len();
             let idx2 = DescriptorIndex::new(Descriptors::new("map", both, dim)?)?;
             let nb2 = idx2.search(&Descriptors::new("query", qd.clone(), dim)?, 1)?;
