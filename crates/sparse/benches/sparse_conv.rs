@@ -377,49 +377,15 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// What xtask's `keep_freed_memory` does, for the same reason (glibc: a fixed 32 MiB mmap
-/// threshold and a 1 GiB trim threshold, so freed buffers are reused instead of page-faulted in
-/// again), unless `GLIBC_TUNABLES` / `MALLOC_MMAP_THRESHOLD_` / `MALLOC_TRIM_THRESHOLD_` is
-/// set. Returns what it did, for the summary line.
-fn keep_freed_memory() -> &'static str {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    {
-        use std::os::raw::c_int;
-        const M_TRIM_THRESHOLD: c_int = -1;
-        const M_MMAP_THRESHOLD: c_int = -3;
-        extern "C" {
-            fn mallopt(param: c_int, value: c_int) -> c_int;
-        }
-        let tuned = [
-            "GLIBC_TUNABLES",
-            "MALLOC_MMAP_THRESHOLD_",
-            "MALLOC_TRIM_THRESHOLD_",
-        ]
-        .iter()
-        .any(|v| std::env::var_os(v).is_some());
-        if tuned {
-            return "malloc as tuned by the environment";
-        }
-        // SAFETY: `mallopt` only sets glibc's allocator parameters; no other thread exists yet.
-        unsafe {
-            mallopt(M_MMAP_THRESHOLD, 32 << 20);
-            mallopt(M_TRIM_THRESHOLD, 1 << 30);
-        }
-        "malloc keeps freed memory (mmap threshold 32 MiB, trim threshold 1 GiB)"
-    }
-    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-    "system malloc"
-}
-
 fn main() -> Result<()> {
-    // as the project's CLI does (xtask's `default_candle_threads`): candle's element-wise pool
-    // off unless the caller set CANDLE_NUM_THREADS, so this measures what the commands run.
-    // Sound: nothing else runs yet (no rayon or candle pool, no criterion).
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        std::env::set_var("CANDLE_NUM_THREADS", "1");
-    }
-    let candle_threads = std::env::var("CANDLE_NUM_THREADS").unwrap_or_default();
-    let malloc = keep_freed_memory();
+    // The process settings of the project's CLI (candle's element-wise pool off, freed memory
+    // kept; the `radarloc-process` crate docs), so this measures what the commands run.
+    // SAFETY: first thing in `main`: no other thread exists yet (no rayon or candle pool, no
+    // criterion).
+    let radarloc_process::Applied {
+        candle_threads,
+        malloc,
+    } = unsafe { radarloc_process::apply_defaults() };
     if !peers_dir().join("data/coords_b8.npy").is_file() {
         eprintln!("skipping: {} not found", peers_dir().display());
         return Ok(());
