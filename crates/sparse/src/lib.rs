@@ -104,7 +104,7 @@
 //!
 //! The crate sets no process-wide state. Two settings of the process decide much of a training
 //! step's speed, and the project's binaries (`cargo xtask`, this crate's benchmark) make them
-//! at the start of `main` unless the user set them:
+//! at the start of `main` through the `radarloc-process` crate unless the user set them:
 //! - `CANDLE_NUM_THREADS=1`: candle 0.11.1 runs element-wise ops of ≥ 64 Ki elements — among
 //!   them the `zeros_like` and `add` its backprop does for every node's input gradients — on a
 //!   pool of `CANDLE_NUM_THREADS − 1` threads that spin 25 000 iterations after each op, on the
