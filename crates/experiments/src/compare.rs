@@ -330,24 +330,15 @@ pub fn table3(radar: &[&EvaluationReport], lidar: &[EvaluationReport]) -> Vec<Ta
         if let Some(m) = plain(r, RADAR_METHOD) {
             out.push(entry(r, &r.set, m, "radar"));
         }
-        if let Some(l) = find(&r.set) {
-            if let Some(m) = plain(l, train_lidar::METHOD) {
-                out.push(entry(l, &r.set, m, "lidar"));
-            }
-        }
-        if let Some(l) = find(&format!("{} (subsampled)", r.set)) {
-            if let Some(m) = plain(l, METHOD_SUBSAMPLED) {
-                out.push(entry(l, &r.set, m, "lidar"));
-            }
-        }
-        // With `[lidar.eval] half_turn_map`: the same model with half-turned map scans.
-        if let Some(l) = find(&r.set) {
-            if let Some(m) = plain(l, train_lidar::METHOD_HALF_TURN) {
-                out.push(entry(l, &r.set, m, "lidar"));
-            }
-        }
-        if let Some(l) = find(&format!("{} (subsampled)", r.set)) {
-            if let Some(m) = plain(l, train_lidar::METHOD_HALF_TURN_SUBSAMPLED) {
+        // (the half-turned rows only with `[lidar.eval] half_turn_map`)
+        let sub = format!("{} (subsampled)", r.set);
+        for (set, method) in [
+            (r.set.as_str(), train_lidar::METHOD),
+            (&sub, METHOD_SUBSAMPLED),
+            (&r.set, train_lidar::METHOD_HALF_TURN),
+            (&sub, train_lidar::METHOD_HALF_TURN_SUBSAMPLED),
+        ] {
+            if let Some((l, m)) = find(set).and_then(|l| Some((l, plain(l, method)?))) {
                 out.push(entry(l, &r.set, m, "lidar"));
             }
         }
@@ -458,20 +449,15 @@ fn write_outputs(
             combined.methods.extend(plain(r, m).cloned());
         }
         let find = |name: &str| lidar.iter().find(|l| l.set.eq_ignore_ascii_case(name));
-        if let Some(l) = find(&r.set) {
+        let sub = format!("{} (subsampled)", r.set);
+        for (set, method) in [
+            (r.set.as_str(), train_lidar::METHOD),
+            (&sub, METHOD_SUBSAMPLED),
+            (&r.set, train_lidar::METHOD_HALF_TURN),
+        ] {
             combined
                 .methods
-                .extend(plain(l, train_lidar::METHOD).cloned());
-        }
-        if let Some(l) = find(&format!("{} (subsampled)", r.set)) {
-            combined
-                .methods
-                .extend(plain(l, METHOD_SUBSAMPLED).cloned());
-        }
-        if let Some(l) = find(&r.set) {
-            combined
-                .methods
-                .extend(plain(l, train_lidar::METHOD_HALF_TURN).cloned());
+                .extend(find(set).and_then(|l| plain(l, method)).cloned());
         }
         for radius in &r.config.radii_m {
             let png = recall_plot_png(&combined, *radius, &cfg.plot)?;
