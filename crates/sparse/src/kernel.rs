@@ -101,6 +101,16 @@ fn gather(dst: &mut Vec<f32>, src: &[f32], c: usize, idx: &[u32]) {
     }
 }
 
+/// Zeroes an uninitialised chunk in place (in the calling task, so its pages are first
+/// touched in cache there) and returns it as initialised.
+fn zeroed(c: &mut [std::mem::MaybeUninit<f32>]) -> &mut [f32] {
+    for e in c.iter_mut() {
+        e.write(0.0);
+    }
+    // SAFETY: every element of `c` was initialised just above
+    unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len()) }
+}
+
 /// An `n`-element vector whose chunks of `chunk` elements are filled in parallel by `fill`
 /// (chunk index, chunk; the chunk is zeroed first, inside the task): the output pages are
 /// first touched by the task that computes them, in cache, instead of by a separate
@@ -115,15 +125,7 @@ pub(crate) fn par_zeroed_chunks<S: Send>(
     v.spare_capacity_mut()[..n]
         .par_chunks_mut(chunk.max(1))
         .enumerate()
-        .for_each_init(init, |st, (i, c)| {
-            for e in c.iter_mut() {
-                e.write(0.0);
-            }
-            // SAFETY: every element of `c` was initialised just above
-            let c =
-                unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len()) };
-            fill(st, i, c);
-        });
+        .for_each_init(init, |st, (i, c)| fill(st, i, zeroed(c)));
     // SAFETY: the chunks cover `0..n` and each was initialised
     unsafe { v.set_len(n) };
     v
@@ -667,13 +669,7 @@ pub(crate) fn conv_backward_fused(
         .fold(
             || vec![0f32; kvol * wk],
             |mut acc, (bi, c)| {
-                for e in c.iter_mut() {
-                    e.write(0.0);
-                }
-                // SAFETY: every element of `c` was initialised just above
-                let dxb = unsafe {
-                    std::slice::from_raw_parts_mut(c.as_mut_ptr().cast::<f32>(), c.len())
-                };
+                let dxb = zeroed(c);
                 let lo = bi * bs;
                 let hi = lo + dxb.len() / cin;
                 if let Some(id) = rb.identity {
