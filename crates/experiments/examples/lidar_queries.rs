@@ -31,8 +31,8 @@ use radarloc_datasets::poses::read_mulran_poses;
 use radarloc_datasets::{DatasetKind, Reading, Sensor};
 use radarloc_experiments::prepare::load_eval_sets;
 use radarloc_experiments::train_lidar::{
-    load_checkpoint, load_lidar_sets, load_voxels, read_cloud, LidarEncoder, TrainLidarConfig,
-    CHECKPOINT_FILE, CONFIG_FILE,
+    load_checkpoint, load_lidar_sets, load_voxels, read_cloud, view_rankings, LidarEncoder,
+    TrainLidarConfig, CHECKPOINT_FILE, CONFIG_FILE,
 };
 use radarloc_polar::read_downsampled;
 use radarloc_retrieval::{
@@ -207,7 +207,8 @@ fn main() -> AnyResult<()> {
         }
     }
 
-    if let Some(set) = load_lidar_sets(&root, &cfg)?.first() {
+    let sets = load_lidar_sets(&root, &cfg)?;
+    if let Some(set) = sets.first() {
         let scratch = LidarEncoder::new(&cfg.model, cfg.train.seed)?;
         scratch.load(&ck)?;
         checks(&scratch, &set.map[..set.map.len().min(16)], &cfg)?;
@@ -220,7 +221,7 @@ fn main() -> AnyResult<()> {
     )?;
     let dim = enc.model().descriptor_dim();
     let mut headings = HashMap::new();
-    for set in load_lidar_sets(&root, &cfg)? {
+    for set in sets {
         let rk = ring_key_hits(&root, &set.name, &cfg)?;
         let embed_at = |rs: &[Reading], angle: f32| -> AnyResult<(Vec<f32>, Vec<usize>)> {
             let mut d = Vec::new();
@@ -258,17 +259,14 @@ fn main() -> AnyResult<()> {
         let (qd, qvox) = embed(&set.query)?;
         if half_turn {
             // Map scans also as seen driving the other way (rotated by 180°).
-            let (mr, _) = embed_at(&set.map, std::f32::consts::PI)?;
-            let mut both = md.clone();
-            both.extend(mr);
+            let mut views = vec![md.clone(), embed_at(&set.map, std::f32::consts::PI)?.0];
             if shift > 0.0 {
                 // Half-turned and moved sideways by ±SHIFT_M: as seen from the other lane.
-                both.extend(embed_shift(&set.map, shift)?);
-                both.extend(embed_shift(&set.map, -shift)?);
+                views.push(embed_shift(&set.map, shift)?);
+                views.push(embed_shift(&set.map, -shift)?);
             }
-            let nm = set.map.len();
-            let idx2 = DescriptorIndex::new(Descriptors::new("map", both, dim)?)?;
-            let nb2 = idx2.search(&Descriptors::new("query", qd.clone(), dim)?, 1)?;
+            let views: Vec<&[f32]> = views.iter().map(Vec::as_slice).collect();
+            let ranks = view_rankings(&views, &qd, dim, 1)?;
             let (mut n, mut ok5, mut ok10) = (0usize, 0usize, 0usize);
             for (qi, q) in set.query.iter().enumerate() {
                 let nn_m = set
@@ -279,7 +277,7 @@ fn main() -> AnyResult<()> {
                 if nn_m > cfg.eval.recall.query_filter_radius_m {
                     continue;
                 }
-                let d = dist(set.map[nb2.indices(qi)[0] % nm].xy(), q.xy());
+                let d = dist(set.map[ranks[qi][0]].xy(), q.xy());
                 n += 1;
                 ok5 += usize::from(d <= 5.0);
                 ok10 += usize::from(d <= 10.0);

@@ -927,20 +927,30 @@ pub fn half_turn_rankings(
     dim: usize,
     max_n: usize,
 ) -> Result<Vec<Vec<usize>>> {
-    if map.len() != turned.len() || dim == 0 {
+    view_rankings(&[map, turned], queries, dim, max_n)
+}
+
+/// Rankings (up to `max_n` map scans per query) over a map described once per view (each
+/// row-major `(len, dim)`, the same scans in the same order): each map scan ranks by the
+/// nearest of its descriptors.
+pub fn view_rankings(
+    views: &[&[f32]],
+    queries: &[f32],
+    dim: usize,
+    max_n: usize,
+) -> Result<Vec<Vec<usize>>> {
+    let len = views.first().map_or(0, |v| v.len());
+    if views.is_empty() || views.iter().any(|v| v.len() != len) || dim == 0 {
         return Err(ExperimentError::Invalid(format!(
-            "half-turned map: {} and {} values of dimension {dim}",
-            map.len(),
-            turned.len()
+            "map views: {:?} values of dimension {dim}",
+            views.iter().map(|v| v.len()).collect::<Vec<_>>()
         )));
     }
-    let n = map.len() / dim;
-    let mut both = map.to_vec();
-    both.extend_from_slice(turned);
-    let index = DescriptorIndex::new(Descriptors::new("map descriptors", both, dim)?)?;
+    let n = len / dim;
+    let index = DescriptorIndex::new(Descriptors::new("map descriptors", views.concat(), dim)?)?;
     let nb = index.search(
         &Descriptors::new("query descriptors", queries.to_vec(), dim)?,
-        2 * max_n,
+        views.len() * max_n,
     )?;
     Ok((0..nb.num_queries())
         .map(|q| {
