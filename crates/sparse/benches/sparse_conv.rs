@@ -9,7 +9,7 @@
 //! `SPARSE_BENCH_SUMMARY_ONLY=1` skips criterion; `SPARSE_BENCH_ROUNDS` sets the rounds;
 //! `SPARSE_BENCH_CHAIN=1` adds the training trunk with conv and batch norm as separate
 //! autograd nodes (the fused node's baseline); `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases; `SPARSE_BENCH_MIN=1` prints the
-//! minimum of the rounds instead of the median (less sensitive to other processes' load);
+//! minimum of the rounds instead of the median (less sensitive to other processes' load).
 //! Each timed run follows an untimed run of the same case, as spconv's script times a case
 //! after warm-up runs of it (`SPARSE_BENCH_COLD=1` drops that run: each case then starts
 //! with the previous case's data in cache, e.g. a single conv right after the batch-8 trunk).
@@ -350,9 +350,8 @@ impl candle_core::CustomOp1 for GradSeed {
         }
         // the value is never used: the node exists only to hand `g` to `y` in the backward
         // pass, as PyTorch's `y.backward(g)` (what spconv's figures time) computes no loss
-        let dot = 0f32;
         Ok((
-            candle_core::CpuStorage::F32(vec![dot]),
+            candle_core::CpuStorage::F32(vec![0.0]),
             candle_core::Shape::from(()),
         ))
     }
@@ -464,12 +463,15 @@ fn main() -> Result<()> {
     let spconv = spconv_figures()?;
     let threads = rayon::current_num_threads();
     let use_min = std::env::var_os("SPARSE_BENCH_MIN").is_some();
-    let stat_name = match (use_min, cold) {
-        (true, false) => "minima",
-        (false, false) => "medians",
-        (true, true) => "minima (cold: no warm-up run before each timed run)",
-        (false, true) => "medians (cold: no warm-up run before each timed run)",
-    };
+    let stat_name = format!(
+        "{}{}",
+        if use_min { "minima" } else { "medians" },
+        if cold {
+            " (cold: no warm-up run before each timed run)"
+        } else {
+            ""
+        }
+    );
     let order = if blocks {
         "consecutive runs per case after 2 warm-ups (spconv's order)".to_string()
     } else if warm == 1 || cold {
