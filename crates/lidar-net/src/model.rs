@@ -244,7 +244,9 @@ pub struct MinkLocBatch {
 }
 
 impl MinkLocBatch {
-    /// Builds the batch; errors on an empty batch or an empty cloud.
+    /// Builds the batch; errors on an empty batch, an empty cloud or clouds of different
+    /// sector periods. Clouds of a circular polar quantisation ([`VoxelCloud::x_period`])
+    /// give a coordinate set whose sector axis wraps around in every convolution.
     pub fn new(clouds: &[VoxelCloud]) -> Result<Self> {
         if clouds.is_empty() {
             return Err(LidarNetError::Batch("no cloud".into()));
@@ -252,10 +254,19 @@ impl MinkLocBatch {
         if let Some(i) = clouds.iter().position(VoxelCloud::is_empty) {
             return Err(LidarNetError::Batch(format!("cloud {i} has no voxel")));
         }
+        let period = clouds[0].x_period;
+        if let Some(i) = clouds.iter().position(|c| c.x_period != period) {
+            return Err(LidarNetError::Batch(format!(
+                "cloud {i} has sector period {:?}, cloud 0 {period:?}",
+                clouds[i].x_period
+            )));
+        }
         let samples: Vec<&[[i32; 3]]> = clouds.iter().map(|c| c.coords.as_slice()).collect();
-        Ok(MinkLocBatch {
-            coords: CoordinateSet::from_samples(&samples)?,
-        })
+        let coords = match period {
+            Some(n) => CoordinateSet::from_samples_periodic_x(&samples, n)?,
+            None => CoordinateSet::from_samples(&samples)?,
+        };
+        Ok(MinkLocBatch { coords })
     }
 
     /// Clouds in the batch.

@@ -36,6 +36,14 @@ pub enum QuantizerConfig {
         ring_m: f32,
         /// Height step, metres (paper: 0.2 m).
         z_m: f32,
+        /// Cylindrical padding of the sector axis: the network's convolutions wrap the
+        /// sector index around ([`VoxelCloud::x_period`]), so the cells either side of the
+        /// seam (straight behind the sensor) are neighbours and a rotation about z is a
+        /// shift without an edge — the LiDAR counterpart of RadarLoc's circular padding
+        /// along azimuth. Needs `360 / sector_deg` to be a whole number. Not in the paper
+        /// or MinkLoc (off by default).
+        #[serde(default)]
+        circular: bool,
     },
     /// Cartesian: `floor(p / step)` per axis.
     Cartesian {
@@ -50,6 +58,7 @@ impl Default for QuantizerConfig {
             sector_deg: 1.0,
             ring_m: 0.3,
             z_m: 0.2,
+            circular: false,
         }
     }
 }
@@ -73,6 +82,7 @@ impl QuantizerConfig {
                 sector_deg,
                 ring_m,
                 z_m,
+                circular,
             } => {
                 positive("sector_deg", sector_deg)?;
                 if sector_deg > 360.0 {
@@ -80,6 +90,17 @@ impl QuantizerConfig {
                         "QuantizerConfig",
                         "sector_deg",
                         format!("{sector_deg} is larger than a full circle"),
+                    ));
+                }
+                if circular && whole_sectors(sector_deg).is_none() {
+                    return Err(LidarNetError::config(
+                        "QuantizerConfig",
+                        "circular",
+                        format!(
+                            "a circular sector axis needs a whole number of sectors; \
+                             360 / {sector_deg} = {}",
+                            360.0 / sector_deg
+                        ),
                     ));
                 }
                 positive("ring_m", ring_m)?;
@@ -112,8 +133,21 @@ impl QuantizerConfig {
                 sector_deg,
                 ring_m,
                 z_m,
+                ..
             } => ([sector_deg, ring_m, z_m], polar),
             QuantizerConfig::Cartesian { step_m } => (step_m, cartesian),
+        }
+    }
+
+    /// The period of the sector axis when it is circular (`360 / sector_deg`), else `None`.
+    pub fn circular_sectors(&self) -> Option<u32> {
+        match *self {
+            QuantizerConfig::Polar {
+                sector_deg,
+                circular: true,
+                ..
+            } => whole_sectors(sector_deg),
+            _ => None,
         }
     }
 
@@ -209,6 +243,13 @@ impl PreprocessConfig {
     }
 }
 
+/// `360 / sector_deg` when it is a whole number (to 1e-4).
+fn whole_sectors(sector_deg: f32) -> Option<u32> {
+    let n = 360.0 / f64::from(sector_deg);
+    let r = n.round();
+    ((n - r).abs() < 1e-4 && r >= 1.0).then_some(r as u32)
+}
+
 /// A quantised cloud: unique voxel coordinates (sorted), each with feature 1.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VoxelCloud {
@@ -216,6 +257,10 @@ pub struct VoxelCloud {
     pub coords: Vec<[i32; 3]>,
     /// Points that were beyond the quantiser range and dropped.
     pub dropped_out_of_range: usize,
+    /// The period of the first (sector) axis when it is circular
+    /// ([`QuantizerConfig::circular_sectors`]): every x is in `0..period`, and a batch of
+    /// such clouds wraps x around in its convolutions.
+    pub x_period: Option<u32>,
 }
 
 impl VoxelCloud {
@@ -294,10 +339,24 @@ pub fn quantize(points: &[[f32; 3]], cfg: &PreprocessConfig) -> Result<VoxelClou
             max_abs_z_m: cfg.max_abs_z_m,
         });
     }
-    let q = radarloc_sparse::quantize(&inside, steps)?;
+    let mut coords = radarloc_sparse::quantize(&inside, steps)?.coords;
+    let x_period = cfg.quantizer.circular_sectors();
+    if let Some(n) = x_period {
+        // θ < 360° always, but θ / step in f32 can round up to n for θ just below 360°:
+        // that sector is sector 0 (the wrap), re-sorted and de-duplicated
+        let n = n as i32;
+        if coords.iter().any(|c| c[0] >= n) {
+            for c in &mut coords {
+                c[0] = c[0].rem_euclid(n);
+            }
+            coords.sort_unstable();
+            coords.dedup();
+        }
+    }
     Ok(VoxelCloud {
-        coords: q.coords,
+        coords,
         dropped_out_of_range: dropped,
+        x_period,
     })
 }
 

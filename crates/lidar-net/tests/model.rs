@@ -207,6 +207,7 @@ fn bad_batches_are_typed_errors() {
     let empty = VoxelCloud {
         coords: vec![],
         dropped_out_of_range: 0,
+        x_period: None,
     };
     assert!(matches!(
         MinkLocBatch::new(&[empty]),
@@ -216,7 +217,14 @@ fn bad_batches_are_typed_errors() {
     let one = VoxelCloud {
         coords: vec![[10, 10, 0]],
         dropped_out_of_range: 0,
+        x_period: None,
     };
+    let mut ring = one.clone();
+    ring.x_period = Some(360);
+    assert!(
+        matches!(MinkLocBatch::new(&[one.clone(), ring]), Err(LidarNetError::Batch(m)) if m.contains("period")),
+        "clouds of different sector periods in one batch"
+    );
     let batch = MinkLocBatch::new(&[one]).unwrap();
     let (_, m) = model(&MinkLocConfig::default(), 0);
     assert_eq!(m.forward_t(&batch, false).unwrap().dims(), &[1, 256]);
@@ -229,4 +237,82 @@ fn bad_batches_are_typed_errors() {
         ..MinkLocConfig::default()
     };
     assert!(bad.validate().unwrap_err().to_string().contains("top_down"));
+}
+
+/// With a circular sector axis, a three-level MinkLoc (strides 2, 4, 8: 360 sectors stay a
+/// whole ring of 180, 90 and 45 cells) is exactly invariant to rotating the cloud by a
+/// multiple of 8 sectors; with the sector axis open it is not.
+#[test]
+fn circular_sectors_make_a_small_minkloc_rotation_invariant() {
+    let cfg = MinkLocConfig {
+        planes: vec![8, 8, 8],
+        conv0_planes: 8,
+        top_down: 1,
+        output_dim: 16,
+        ..MinkLocConfig::default()
+    };
+    let (_, m) = model(&cfg, 5);
+    let mut pre = PreprocessConfig::default();
+    let radarloc_lidar_net::QuantizerConfig::Polar { circular, .. } = &mut pre.quantizer else {
+        unreachable!("polar by default")
+    };
+    *circular = true;
+    // the street plus clutter all around (the street alone leaves the seam empty)
+    let mut pts = street(9, 0.0, 3000);
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    pts.extend((0..1500).map(|_| {
+        [
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-0.5..3.0),
+        ]
+    }));
+    let base = preprocess(&pts, &pre).unwrap();
+    assert_eq!(base.x_period, Some(360));
+    assert!(base.coords.iter().all(|c| (0..360).contains(&c[0])));
+    let shifted = |c: &VoxelCloud, k: i32| {
+        let mut v: Vec<[i32; 3]> = c
+            .coords
+            .iter()
+            .map(|p| [(p[0] + k).rem_euclid(360), p[1], p[2]])
+            .collect();
+        v.sort_unstable();
+        VoxelCloud {
+            coords: v,
+            ..c.clone()
+        }
+    };
+    let describe = |c: &VoxelCloud| -> Vec<f32> {
+        let b = MinkLocBatch::new(std::slice::from_ref(c)).unwrap();
+        m.forward_t(&b, false)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    let rel = |a: &[f32], b: &[f32]| {
+        let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+        let n: f32 = a.iter().map(|x| x * x).sum();
+        (d / n).sqrt()
+    };
+    let d0 = describe(&base);
+    let mut worst = 0f32;
+    for k in [8, 176, 184] {
+        let e = rel(&d0, &describe(&shifted(&base, k)));
+        eprintln!("circular, {k} sectors: relative change {e:e}");
+        worst = worst.max(e);
+    }
+    assert!(
+        worst < 2e-6,
+        "circular: rotation changes the descriptor by {worst}"
+    );
+    let open = VoxelCloud {
+        x_period: None,
+        ..base.clone()
+    };
+    // the seam is a small part of the cloud: a small but clear change
+    let e = rel(&describe(&open), &describe(&shifted(&open, 184)));
+    eprintln!("open, 184 sectors: relative change {e:e}");
+    assert!(e > 1e-4, "open sector axis unexpectedly invariant ({e})");
 }

@@ -129,8 +129,31 @@ fn configs_reject_bad_values() {
         sector_deg: 0.0,
         ring_m: 0.3,
         z_m: 0.2,
+        circular: false,
     };
     assert!(c.validate().unwrap_err().to_string().contains("sector_deg"));
+    // a circular sector axis needs a whole number of sectors
+    c.quantizer = QuantizerConfig::Polar {
+        sector_deg: 0.7,
+        ring_m: 0.3,
+        z_m: 0.2,
+        circular: true,
+    };
+    assert!(c
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("whole number"));
+    assert_eq!(c.quantizer.circular_sectors(), None);
+    c.quantizer = QuantizerConfig::Polar {
+        sector_deg: 0.75,
+        ring_m: 0.3,
+        z_m: 0.2,
+        circular: true,
+    };
+    c.validate().unwrap();
+    assert_eq!(c.quantizer.circular_sectors(), Some(480));
+    assert_eq!(QuantizerConfig::default().circular_sectors(), None);
     let c = PreprocessConfig {
         max_range_m: f32::NAN,
         ..PreprocessConfig::default()

@@ -510,10 +510,16 @@ fn obj(shape: Shape, material: Material, bottom: f64, top: f64, presence: Presen
     }
 }
 
-/// A tree; `scale` < 1 plants one of a regular row: all of one size.
+/// A tree; `scale` < 1 plants one of a regular row: planted at one spacing with one nominal
+/// size, each tree grown to that size × U(0.75, 1.25) (real rows are never identical; an
+/// exactly periodic row of identical trees left no local cue to tell two places apart). The
+/// factor comes from an RNG seeded by the tree's position, so that the world's other draws
+/// (from `rng`) stay as they were.
 fn tree(out: &mut Vec<Object>, c: [f64; 2], rng: &mut ChaCha8Rng, scale: f64) {
     let (h, r) = if scale < 1.0 {
-        (7.5 * scale, 2.4 * scale)
+        let mut own = ChaCha8Rng::seed_from_u64(c[0].to_bits() ^ c[1].to_bits().rotate_left(17));
+        let f = own.random_range(0.75..1.25);
+        (7.5 * scale * f, 2.4 * scale * f)
     } else {
         (rng.random_range(5.0..10.0), rng.random_range(1.6..3.2))
     };
@@ -1126,6 +1132,41 @@ mod tests {
                 "{p:?}: seed has no effect"
             );
         }
+    }
+
+    #[test]
+    fn regular_tree_rows_vary_in_size_within_a_quarter() {
+        // Riverside's `river` layout plants every tree of a row at the regular scale 0.8:
+        // nominal canopy radius 2.4 · 0.8 = 1.92 m, nominal top 7.5 · 0.8 = 6 m.
+        let s = build_scene(spec(Preset::Riverside), Scale::Tiny, 0);
+        let canopies: Vec<(f32, f32)> = s
+            .objects
+            .iter()
+            .filter(|o| o.material == Material::Canopy)
+            .filter_map(|o| match o.shape {
+                Shape::Disc { r, .. } => Some((r, o.top)),
+                _ => None,
+            })
+            .collect();
+        let regular: Vec<(f32, f32)> = canopies
+            .iter()
+            .copied()
+            .filter(|&(r, _)| (1.92 * 0.75 - 1e-3..=1.92 * 1.25 + 1e-3).contains(&r))
+            .collect();
+        assert!(regular.len() > 20, "{} regular-row trees", regular.len());
+        for &(r, top) in &regular {
+            // one factor for radius and height
+            assert!((r / 1.92 - top / 6.0).abs() < 1e-3, "r {r} top {top}");
+        }
+        let (lo, hi) = regular
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &(r, _)| (a.min(r), b.max(r)));
+        assert!(hi - lo > 0.5, "canopy radii only span {lo}..{hi}");
+        let mean = regular.iter().map(|t| t.0).sum::<f32>() / regular.len() as f32;
+        assert!((mean - 1.92).abs() < 0.15, "mean canopy radius {mean}");
+        // the same tree, the same size: the factor is a function of the position
+        let again = build_scene(spec(Preset::Riverside), Scale::Tiny, 0);
+        assert_eq!(s.objects, again.objects);
     }
 
     #[test]

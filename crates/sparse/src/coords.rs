@@ -168,6 +168,8 @@ pub struct CoordinateSet {
     coords: Vec<[i32; 4]>,
     batch_size: usize,
     tensor_stride: u32,
+    /// Period of the x axis when it is circular (see [`CoordinateSet::new_periodic_x`]).
+    x_period: Option<u32>,
     /// Packed keys in ascending order, and the row of each.
     pub(crate) sorted_keys: Vec<u64>,
     pub(crate) sorted_rows: Vec<u32>,
@@ -189,6 +191,7 @@ impl std::fmt::Debug for CoordinateSet {
             .field("voxels", &self.coords.len())
             .field("batch_size", &self.batch_size)
             .field("tensor_stride", &self.tensor_stride)
+            .field("x_period", &self.x_period)
             .finish_non_exhaustive()
     }
 }
@@ -206,6 +209,48 @@ impl CoordinateSet {
         coords: Vec<[i32; 4]>,
         batch_size: usize,
         tensor_stride: u32,
+    ) -> Result<Arc<Self>> {
+        Self::build(coords, batch_size, tensor_stride, None)
+    }
+
+    /// As [`CoordinateSet::new`], with a circular x axis of period `x_period`: every x must
+    /// lie in `0..x_period`, and the kernel maps of stride-1 convolutions on this set (and of
+    /// its coarser sets) wrap x around — cylindrical padding, as for the sector axis of a
+    /// polar quantisation. A strided map pairs `c_i = s · c_o + d_k` with `c_i` taken modulo
+    /// the input's period; [`CoordinateSet::downsample`] gives the coarser set the period
+    /// `ceil(x_period / stride)` (exact when the stride divides it; otherwise the last cell
+    /// of the coarser ring is a partial one).
+    pub fn new_periodic_x(
+        coords: Vec<[i32; 4]>,
+        batch_size: usize,
+        x_period: u32,
+    ) -> Result<Arc<Self>> {
+        if x_period == 0 || i64::from(x_period) > i64::from(AXIS_MAX) {
+            return Err(SparseError::BadConfig {
+                op: "CoordinateSet",
+                field: "x_period",
+                value: x_period as usize,
+                reason: "must be in 1..=131071",
+            });
+        }
+        if let Some(row) = coords
+            .iter()
+            .position(|c| !(0..x_period as i64).contains(&i64::from(c[1])))
+        {
+            return Err(SparseError::OutsidePeriod {
+                row,
+                x: coords[row][1],
+                period: x_period,
+            });
+        }
+        Self::build(coords, batch_size, 1, Some(x_period))
+    }
+
+    fn build(
+        coords: Vec<[i32; 4]>,
+        batch_size: usize,
+        tensor_stride: u32,
+        x_period: Option<u32>,
     ) -> Result<Arc<Self>> {
         if batch_size > MAX_BATCH {
             return Err(SparseError::BadConfig {
@@ -252,6 +297,7 @@ impl CoordinateSet {
             coords,
             batch_size,
             tensor_stride,
+            x_period,
             sorted_keys,
             sorted_rows,
             rows_sorted,
@@ -262,6 +308,7 @@ impl CoordinateSet {
         coords: Vec<[i32; 4]>,
         batch_size: usize,
         tensor_stride: u32,
+        x_period: Option<u32>,
         sorted_keys: Vec<u64>,
         sorted_rows: Vec<u32>,
         rows_sorted: bool,
@@ -291,6 +338,7 @@ impl CoordinateSet {
             coords,
             batch_size,
             tensor_stride,
+            x_period,
             sorted_keys,
             sorted_rows,
             rows_sorted,
@@ -307,12 +355,25 @@ impl CoordinateSet {
     /// A batched set from per-sample voxel coordinates: sample `b` gets batch index `b`, rows
     /// are the samples' rows concatenated in order. Errors on a duplicate within a sample.
     pub fn from_samples<S: AsRef<[[i32; 3]]>>(samples: &[S]) -> Result<Arc<Self>> {
+        Self::new(Self::batched(samples), samples.len())
+    }
+
+    /// As [`CoordinateSet::from_samples`], with a circular x axis of period `x_period`
+    /// (see [`CoordinateSet::new_periodic_x`]).
+    pub fn from_samples_periodic_x<S: AsRef<[[i32; 3]]>>(
+        samples: &[S],
+        x_period: u32,
+    ) -> Result<Arc<Self>> {
+        Self::new_periodic_x(Self::batched(samples), samples.len(), x_period)
+    }
+
+    fn batched<S: AsRef<[[i32; 3]]>>(samples: &[S]) -> Vec<[i32; 4]> {
         let n = samples.iter().map(|s| s.as_ref().len()).sum();
         let mut coords = Vec::with_capacity(n);
         for (b, s) in samples.iter().enumerate() {
             coords.extend(s.as_ref().iter().map(|c| [b as i32, c[0], c[1], c[2]]));
         }
-        Self::new(coords, samples.len())
+        coords
     }
 
     /// Number of voxels (rows).
@@ -333,6 +394,11 @@ impl CoordinateSet {
     /// Accumulated stride relative to the finest level (1 for a set made by `new`).
     pub fn tensor_stride(&self) -> u32 {
         self.tensor_stride
+    }
+
+    /// Period of the x axis if it is circular ([`CoordinateSet::new_periodic_x`]).
+    pub fn x_period(&self) -> Option<u32> {
+        self.x_period
     }
 
     /// The rows `(batch, x, y, z)`.
@@ -397,10 +463,12 @@ impl CoordinateSet {
         let coords: Vec<[i32; 4]> = keys.par_iter().map(|&k| unpack(k)).collect();
         let rows: Vec<u32> = (0..keys.len() as u32).collect();
         let ts = self.tensor_stride.saturating_mul(stride as u32);
+        let period = self.x_period.map(|p| p.div_ceil(stride as u32));
         let child = Arc::new(Self::from_sorted_parts(
             coords,
             self.batch_size,
             ts,
+            period,
             keys,
             rows,
             true,

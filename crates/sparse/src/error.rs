@@ -48,6 +48,16 @@ pub enum SparseError {
         /// Second row holding it.
         second: usize,
     },
+    /// A coordinate of a set with a circular x axis lies outside `0..period`.
+    #[error("coordinate row {row} has x = {x}, outside the circular axis 0..{period}")]
+    OutsidePeriod {
+        /// Row of the coordinate.
+        row: usize,
+        /// Its x.
+        x: i32,
+        /// The period of the x axis.
+        period: u32,
+    },
     /// A coordinate's batch index is not below the declared batch size.
     #[error("coordinate row {row} has batch index {batch}, but the batch size is {batch_size}")]
     BatchIndexOutOfRange {

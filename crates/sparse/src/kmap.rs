@@ -211,7 +211,8 @@ impl KernelMap {
 }
 
 /// Builds the map `input → output`: pairs `(i, o, k)` with `c_i = s · c_o + d_k`,
-/// `d_k = (kx, ky, kz) − (K − 1) / 2`, same batch. Output-centric over the output set's
+/// `d_k = (kx, ky, kz) − (K − 1) / 2`, same batch; x of `c_i` modulo the input's period when
+/// its x axis is circular. Output-centric over the output set's
 /// (batch, x, y) columns: one column lookup per (output column, kx, ky), then a merge along z,
 /// so a K³ kernel costs K² hash lookups per column rather than K³ per voxel. Parallel over
 /// chunks of columns; the chunks' pairs are concatenated in order.
@@ -253,6 +254,10 @@ pub(crate) fn build_kernel_map(
                 let orows = &output.sorted_rows[os..oe];
                 for kx in 0..k {
                     let ix = s * ox + kx as i64 - c;
+                    let ix = match input.x_period() {
+                        Some(n) => ix.rem_euclid(i64::from(n)),
+                        None => ix,
+                    };
                     for ky in 0..k {
                         let iy = s * oy + ky as i64 - c;
                         let Some(ic) = pack_column(b, ix, iy).and_then(|q| input.col_index.get(q))
