@@ -275,6 +275,19 @@ impl TrainLidarConfig {
         if self.eval.batch_size == 0 {
             return Err(bad("[eval] batch_size must be at least 1".into()));
         }
+        if self.model.half_turn_pooling
+            && !self
+                .preprocess
+                .quantizer
+                .circular_sectors()
+                .is_some_and(|n| n % 2 == 0)
+        {
+            return Err(bad(
+                "[model] half_turn_pooling needs [preprocess.quantizer] kind = \"polar\" with \
+                 circular = true and an even number of sectors"
+                    .into(),
+            ));
+        }
         if !(0.0..0.5).contains(&self.val_fraction) {
             return Err(bad(format!(
                 "val_fraction {} must be in [0, 0.5)",
@@ -614,6 +627,7 @@ pub struct LidarClouds {
     readings: Vec<Reading>,
     augment: PointAugmentConfig,
     preprocess: PreprocessConfig,
+    half_turns: bool,
 }
 
 impl LidarClouds {
@@ -623,6 +637,7 @@ impl LidarClouds {
             readings: readings.to_vec(),
             augment: cfg.augment,
             preprocess: cfg.preprocess,
+            half_turns: cfg.model.half_turn_pooling,
         }
     }
 
@@ -647,7 +662,12 @@ impl LidarClouds {
                 quantize(&pts, &self.preprocess).map_err(|e| lidar_error(&reading.path, e))
             })
             .collect::<Result<Vec<_>>>()?;
-        MinkLocBatch::new(&clouds).map_err(|e| ExperimentError::Invalid(format!("batch: {e}")))
+        if self.half_turns {
+            MinkLocBatch::with_half_turns(&clouds)
+        } else {
+            MinkLocBatch::new(&clouds)
+        }
+        .map_err(|e| ExperimentError::Invalid(format!("batch: {e}")))
     }
 }
 
@@ -701,7 +721,9 @@ impl LidarEncoder {
 
     /// Descriptors of `clouds` in eval mode, row-major `(len, dim)`.
     pub fn describe(&self, clouds: &[VoxelCloud]) -> Result<Vec<f32>> {
-        let batch = MinkLocBatch::new(clouds)
+        let batch = self
+            .model
+            .batch(clouds)
             .map_err(|e| ExperimentError::Invalid(format!("batch: {e}")))?;
         let d = self.embed(&batch, false)?;
         Ok(d.flatten_all()

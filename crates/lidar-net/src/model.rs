@@ -55,6 +55,14 @@ pub struct MinkLocConfig {
     pub gem_eps: f64,
     /// ECA channel attention in the blocks.
     pub eca: bool,
+    /// Half-turn pooling (not in the paper; off by default): every cloud is described
+    /// together with its copy turned by 180° about z (sector index + n / 2 modulo the n
+    /// sectors of a circular polar quantisation; [`MinkLocBatch::with_half_turns`]), and
+    /// the descriptor is the generalised mean, with GeM's learnable p, of the two GeM
+    /// descriptors. A cloud and its half-turned copy then have exactly the same descriptor,
+    /// whatever the weights: a place revisited in the opposite direction looks the same.
+    /// Doubles the network's work per cloud.
+    pub half_turn_pooling: bool,
 }
 
 impl Default for MinkLocConfig {
@@ -68,6 +76,7 @@ impl Default for MinkLocConfig {
             gem_p: 3.0,
             gem_eps: 1e-6,
             eca: true,
+            half_turn_pooling: false,
         }
     }
 }
@@ -237,10 +246,12 @@ impl BasicBlock {
     }
 }
 
-/// A batch of quantised clouds on one shared coordinate set (sample `b` = cloud `b`).
+/// A batch of quantised clouds on one shared coordinate set (sample `b` = cloud `b`; with
+/// half turns, sample `B + b` = cloud `b` turned by 180°).
 #[derive(Debug, Clone)]
 pub struct MinkLocBatch {
     coords: Arc<CoordinateSet>,
+    half_turned: bool,
 }
 
 impl MinkLocBatch {
@@ -248,6 +259,50 @@ impl MinkLocBatch {
     /// sector periods. Clouds of a circular polar quantisation ([`VoxelCloud::x_period`])
     /// give a coordinate set whose sector axis wraps around in every convolution.
     pub fn new(clouds: &[VoxelCloud]) -> Result<Self> {
+        let period = Self::common_period(clouds)?;
+        let samples: Vec<&[[i32; 3]]> = clouds.iter().map(|c| c.coords.as_slice()).collect();
+        let coords = match period {
+            Some(n) => CoordinateSet::from_samples_periodic_x(&samples, n)?,
+            None => CoordinateSet::from_samples(&samples)?,
+        };
+        Ok(MinkLocBatch {
+            coords,
+            half_turned: false,
+        })
+    }
+
+    /// The batch of `clouds` followed by their copies turned by 180° about z (the input of
+    /// [`MinkLocConfig::half_turn_pooling`]): every cloud needs a circular polar quantisation
+    /// with an even number `n` of sectors, and its copy has sector `(s + n / 2) mod n` for
+    /// sector `s`. Errors as [`MinkLocBatch::new`], and on a cloud without such sectors.
+    pub fn with_half_turns(clouds: &[VoxelCloud]) -> Result<Self> {
+        let period = Self::common_period(clouds)?;
+        let Some(n) = period.filter(|n| n % 2 == 0) else {
+            return Err(LidarNetError::Batch(format!(
+                "half turns need clouds of a circular polar quantisation with an even number of \
+                 sectors (sector period {period:?})"
+            )));
+        };
+        let h = (n / 2) as i32;
+        let turned: Vec<Vec<[i32; 3]>> = clouds
+            .iter()
+            .map(|c| {
+                c.coords
+                    .iter()
+                    .map(|v| [(v[0] + h).rem_euclid(n as i32), v[1], v[2]])
+                    .collect()
+            })
+            .collect();
+        let mut samples: Vec<&[[i32; 3]]> = clouds.iter().map(|c| c.coords.as_slice()).collect();
+        samples.extend(turned.iter().map(Vec::as_slice));
+        Ok(MinkLocBatch {
+            coords: CoordinateSet::from_samples_periodic_x(&samples, n)?,
+            half_turned: true,
+        })
+    }
+
+    /// The clouds' common sector period; errors on no cloud, an empty cloud or mixed periods.
+    fn common_period(clouds: &[VoxelCloud]) -> Result<Option<u32>> {
         if clouds.is_empty() {
             return Err(LidarNetError::Batch("no cloud".into()));
         }
@@ -261,17 +316,21 @@ impl MinkLocBatch {
                 clouds[i].x_period
             )));
         }
-        let samples: Vec<&[[i32; 3]]> = clouds.iter().map(|c| c.coords.as_slice()).collect();
-        let coords = match period {
-            Some(n) => CoordinateSet::from_samples_periodic_x(&samples, n)?,
-            None => CoordinateSet::from_samples(&samples)?,
-        };
-        Ok(MinkLocBatch { coords })
+        Ok(period)
     }
 
-    /// Clouds in the batch.
+    /// Whether the batch also holds the half-turned copies ([`MinkLocBatch::with_half_turns`]).
+    pub fn half_turned(&self) -> bool {
+        self.half_turned
+    }
+
+    /// Clouds in the batch (half-turned copies not counted).
     pub fn len(&self) -> usize {
-        self.coords.batch_size()
+        if self.half_turned {
+            self.coords.batch_size() / 2
+        } else {
+            self.coords.batch_size()
+        }
     }
 
     /// Whether the batch holds no cloud (never, by construction).
@@ -279,7 +338,7 @@ impl MinkLocBatch {
         self.len() == 0
     }
 
-    /// Voxels over all clouds.
+    /// Voxels over all clouds (and their half-turned copies).
     pub fn voxels(&self) -> usize {
         self.coords.len()
     }
@@ -301,6 +360,7 @@ pub struct MinkLoc {
     gem_p: Tensor,
     gem_eps: f64,
     output_dim: usize,
+    half_turn_pooling: bool,
 }
 
 impl MinkLoc {
@@ -349,7 +409,18 @@ impl MinkLoc {
             gem_p,
             gem_eps: cfg.gem_eps,
             output_dim: cfg.output_dim,
+            half_turn_pooling: cfg.half_turn_pooling,
         })
+    }
+
+    /// The batch this network reads for `clouds`: [`MinkLocBatch::with_half_turns`] with
+    /// half-turn pooling, else [`MinkLocBatch::new`].
+    pub fn batch(&self, clouds: &[VoxelCloud]) -> Result<MinkLocBatch> {
+        if self.half_turn_pooling {
+            MinkLocBatch::with_half_turns(clouds)
+        } else {
+            MinkLocBatch::new(clouds)
+        }
     }
 
     /// Descriptor length.
@@ -380,9 +451,34 @@ impl MinkLoc {
 
     /// Descriptors `(B, output_dim)`; `train` selects batch statistics in the batch norms.
     pub fn forward_t(&self, batch: &MinkLocBatch, train: bool) -> Result<Tensor> {
+        if batch.half_turned() != self.half_turn_pooling {
+            return Err(LidarNetError::Batch(format!(
+                "the network {} half-turn pooling but the batch {} half-turned copies \
+                 (build batches with MinkLoc::batch)",
+                if self.half_turn_pooling {
+                    "uses"
+                } else {
+                    "has no"
+                },
+                if batch.half_turned() {
+                    "holds"
+                } else {
+                    "has no"
+                },
+            )));
+        }
         let y = self.features_t(batch, train)?;
         let y = y.with_feats(y.feats().contiguous()?)?;
-        Ok(gem_pool(&y, &self.gem_p, self.gem_eps)?)
+        let g = gem_pool(&y, &self.gem_p, self.gem_eps)?;
+        if !self.half_turn_pooling {
+            return Ok(g);
+        }
+        // ((g_b^p + g_{B+b}^p) / 2)^(1/p): symmetric in a cloud and its half-turned copy
+        let b = batch.len();
+        let p = self.gem_p.flatten_all()?;
+        let gp = g.broadcast_pow(&p)?;
+        let mean = ((gp.narrow(0, 0, b)? + gp.narrow(0, b, b)?)? * 0.5)?;
+        Ok(mean.broadcast_pow(&p.recip()?)?)
     }
 }
 

@@ -316,3 +316,99 @@ fn circular_sectors_make_a_small_minkloc_rotation_invariant() {
     eprintln!("open, 184 sectors: relative change {e:e}");
     assert!(e > 1e-4, "open sector axis unexpectedly invariant ({e})");
 }
+
+/// Half-turn pooling: a cloud and its copy turned by 180° get the same descriptor from the
+/// full-size network (without the pooling they do not); mismatched batches are typed errors.
+#[test]
+fn half_turn_pooling_is_exactly_invariant_to_a_half_turn() {
+    let cfg = MinkLocConfig {
+        half_turn_pooling: true,
+        ..MinkLocConfig::default()
+    };
+    let (varmap, pooled) = model(&cfg, 3);
+    // the same weights without the pooling
+    let plain_cfg = MinkLocConfig::default();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let plain = MinkLoc::new(&plain_cfg, vb).unwrap();
+    let mut pre = PreprocessConfig::default();
+    let radarloc_lidar_net::QuantizerConfig::Polar { circular, .. } = &mut pre.quantizer else {
+        unreachable!("polar by default")
+    };
+    *circular = true;
+    let mut pts = street(4, 1.0, 3000);
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    pts.extend((0..1500).map(|_| {
+        [
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-0.5..3.0),
+        ]
+    }));
+    let a = preprocess(&pts, &pre).unwrap();
+    let mut turned: Vec<[i32; 3]> = a
+        .coords
+        .iter()
+        .map(|c| [(c[0] + 180) % 360, c[1], c[2]])
+        .collect();
+    turned.sort_unstable();
+    let b = VoxelCloud {
+        coords: turned,
+        ..a.clone()
+    };
+    let other = preprocess(&street(5, 20.0, 3000), &pre).unwrap();
+    let describe = |m: &MinkLoc, clouds: &[VoxelCloud]| -> Vec<Vec<f32>> {
+        let batch = m.batch(clouds).unwrap();
+        assert_eq!(batch.len(), clouds.len());
+        m.forward_t(&batch, false).unwrap().to_vec2().unwrap()
+    };
+    let rel = |a: &[f32], b: &[f32]| {
+        let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+        let n: f32 = a.iter().map(|x| x * x).sum();
+        (d / n).sqrt()
+    };
+    let d = describe(&pooled, &[a.clone(), b.clone(), other.clone()]);
+    let e = rel(&d[0], &d[1]);
+    assert!(
+        e < 1e-5,
+        "pooled: the half turn changes the descriptor by {e}"
+    );
+    assert!(
+        rel(&d[0], &d[2]) > 1e-2,
+        "pooled descriptors of two places coincide"
+    );
+    let d = describe(&plain, &[a.clone(), b]);
+    let e = rel(&d[0], &d[1]);
+    assert!(
+        e > 1e-3,
+        "plain network unexpectedly half-turn invariant ({e})"
+    );
+    // train mode (batch statistics over the clouds and their copies) gives gradients to p
+    let batch = pooled.batch(&[a.clone(), other]).unwrap();
+    assert!(batch.half_turned());
+    let loss = pooled.forward_t(&batch, true).unwrap().sum_all().unwrap();
+    let grads = loss.backward().unwrap();
+    let p = vars(&varmap)
+        .into_iter()
+        .find(|(n, _)| n == "pooling.pooling.p")
+        .unwrap()
+        .1;
+    assert!(grads.get(p.as_tensor()).is_some(), "no gradient for GeM p");
+    // a batch of the other kind is refused
+    let plain_batch = MinkLocBatch::new(std::slice::from_ref(&a)).unwrap();
+    assert!(matches!(
+        pooled.forward_t(&plain_batch, false),
+        Err(LidarNetError::Batch(m)) if m.contains("half-turn")
+    ));
+    assert!(matches!(
+        plain.forward_t(&batch, false),
+        Err(LidarNetError::Batch(_))
+    ));
+    let open = VoxelCloud {
+        x_period: None,
+        ..a
+    };
+    assert!(matches!(
+        MinkLocBatch::with_half_turns(&[open]),
+        Err(LidarNetError::Batch(m)) if m.contains("even number")
+    ));
+}
