@@ -1175,9 +1175,31 @@ mod tests {
             QuantizerConfig::Polar {
                 sector_deg: 1.0,
                 ring_m: 0.6,
-                z_m: 0.2
+                z_m: 0.2,
+                circular: false
             }
         );
+        // Half-turn pooling needs a circular sector axis with an even number of sectors.
+        let pooled = |extra: &str| {
+            overlay_toml(
+                &TrainLidarConfig::default(),
+                &format!("[model]\nhalf_turn_pooling = true\n{extra}"),
+                Path::new("x.toml"),
+            )
+            .unwrap()
+            .validate()
+        };
+        let e = pooled("").unwrap_err().to_string();
+        assert!(
+            e.contains("half_turn_pooling") && e.contains("circular"),
+            "{e}"
+        );
+        pooled("[preprocess.quantizer]\nkind = \"polar\"\ncircular = true\n").unwrap();
+        let e =
+            pooled("[preprocess.quantizer]\nkind = \"polar\"\ncircular = true\nsector_deg = 8.0\n")
+                .unwrap_err()
+                .to_string();
+        assert!(e.contains("even number"), "{e}");
         // A variant switch keeps deny_unknown_fields: fields of the other variant are errors.
         let err = overlay_toml(
             &TrainLidarConfig::default(),

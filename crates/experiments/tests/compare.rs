@@ -177,26 +177,43 @@ fn shipped_compare_configs_parse() {
     assert_eq!(paper.lidar, TrainLidarConfig::default());
     assert_eq!(paper.synthetic.scale, Scale::Paper);
     let synth = CompareConfig::from_toml(&root.join("compare-synthetic.toml")).unwrap();
-    // The networks and quantisation stay the paper's; data and epochs shrink, and the LiDAR
-    // augmentation keeps rotations within ±10° without flips (this world's training
-    // traversals run in one direction), with a half-turned-map evaluation row beside.
-    assert_eq!(synth.lidar.model, MinkLocConfig::default());
+    // The networks and quantisation steps stay the paper's; data and epochs shrink. MinkLoc
+    // gets the circular sector axis and half-turn pooling (opposite-direction revisits),
+    // the paper's ±180° rotations without flips, and a sideways shift augmentation.
     assert_eq!(
-        synth.lidar.preprocess,
+        synth.lidar.model,
+        MinkLocConfig {
+            half_turn_pooling: true,
+            ..MinkLocConfig::default()
+        }
+    );
+    assert_eq!(
+        synth.lidar.preprocess.quantizer.circular_sectors(),
+        Some(360)
+    );
+    assert_eq!(
+        radarloc_lidar_net::PreprocessConfig {
+            quantizer: TrainLidarConfig::default().preprocess.quantizer,
+            ..synth.lidar.preprocess
+        },
         TrainLidarConfig::default().preprocess
     );
     let paper_aug = TrainLidarConfig::default().augment;
-    assert_eq!(synth.lidar.augment.max_rotation_deg, 10.0);
+    assert_eq!(
+        synth.lidar.augment.max_rotation_deg,
+        paper_aug.max_rotation_deg
+    );
     assert_eq!(synth.lidar.augment.flip_probabilities, [0.0; 3]);
+    assert_eq!(synth.lidar.augment.shift_xy_max_m, 4.5);
     assert_eq!(
         radarloc_lidar_net::PointAugmentConfig {
-            max_rotation_deg: paper_aug.max_rotation_deg,
             flip_probabilities: paper_aug.flip_probabilities,
+            shift_xy_max_m: paper_aug.shift_xy_max_m,
             ..synth.lidar.augment
         },
         paper_aug
     );
-    assert!(synth.lidar.eval.half_turn_map && !paper.lidar.eval.half_turn_map);
+    assert!(!synth.lidar.eval.half_turn_map && !paper.lidar.eval.half_turn_map);
     assert_eq!(synth.lidar.train.optimizer.weight_decay, 1e-4);
     assert_eq!(synth.radar.train.optimizer.weight_decay, 1e-3);
     assert!(synth.lidar.train.epochs < 80 && synth.radar.train.epochs < 120);

@@ -6,7 +6,8 @@
 //!   frame (UTM for the MulRan presets, the Oxford grid for RobotCar) with roads, side
 //!   streets, buildings in rows, walls and fences, street lights, trees, parked cars,
 //!   street clutter, off-road blocks and groves; `riverside` adds a river, an embankment
-//!   and bridges with very regular street furniture. The `sejong` route starts outside the
+//!   and bridges with very regular street furniture (trees, poles and fences at exact
+//!   spacing; since generator version 3 the trees of such rows vary in size by ±25 %). The `sejong` route starts outside the
 //!   first published test circle and drives through it (training stretches outside, test
 //!   stretches inside); the `robotcar` route crosses three published RobotCar circles.
 //! - **Days** ([`trajectory`], [`presets::objects_for_day`]): traversal 1 is the map,
