@@ -12,7 +12,11 @@
 //!   coordinate manager, and owns the caches: coarser sets ([`CoordinateSet::downsample`])
 //!   and kernel maps ([`CoordinateSet::kernel_map`]) per kernel size, stride and output set.
 //!   Layers on the same coordinates, and forward and backward, share one map; a new set (a
-//!   new batch) rebuilds them, as in training.
+//!   new batch) rebuilds them, as in training. [`CoordinateSet::new_periodic_x`] /
+//!   [`CoordinateSet::from_samples_periodic_x`] make the x axis circular (x in
+//!   `0..period`): kernel maps take x modulo the period — cylindrical padding, e.g. for the
+//!   sector axis of a polar quantisation — and a coarser set has period
+//!   `ceil(period / stride)`.
 //! - [`SparseTensor`] = `Arc<CoordinateSet>` + candle features `(N, C)`;
 //!   [`SparseTensor::add`] / [`add`] (residual, same coordinates), [`SparseTensor::add_relu`]
 //!   (fused), [`relu`].
