@@ -239,6 +239,37 @@ fn bad_batches_are_typed_errors() {
     assert!(bad.validate().unwrap_err().to_string().contains("top_down"));
 }
 
+/// The paper's polar quantiser with a circular sector axis.
+fn circular_polar() -> PreprocessConfig {
+    let mut pre = PreprocessConfig::default();
+    let radarloc_lidar_net::QuantizerConfig::Polar { circular, .. } = &mut pre.quantizer else {
+        unreachable!("polar by default")
+    };
+    *circular = true;
+    pre
+}
+
+/// A street plus clutter all around (the street alone leaves the sector seam empty).
+fn cluttered_street(seed: u64, dx: f32, clutter_seed: u64) -> Vec<[f32; 3]> {
+    let mut pts = street(seed, dx, 3000);
+    let mut rng = ChaCha8Rng::seed_from_u64(clutter_seed);
+    pts.extend((0..1500).map(|_| {
+        [
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-0.5..3.0),
+        ]
+    }));
+    pts
+}
+
+/// Relative L2 difference `|a − b| / |a|`.
+fn rel_l2(a: &[f32], b: &[f32]) -> f32 {
+    let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+    let n: f32 = a.iter().map(|x| x * x).sum();
+    (d / n).sqrt()
+}
+
 /// With a circular sector axis, a three-level MinkLoc (strides 2, 4, 8: 360 sectors stay a
 /// whole ring of 180, 90 and 45 cells) is exactly invariant to rotating the cloud by a
 /// multiple of 8 sectors; with the sector axis open it is not.
@@ -252,22 +283,7 @@ fn circular_sectors_make_a_small_minkloc_rotation_invariant() {
         ..MinkLocConfig::default()
     };
     let (_, m) = model(&cfg, 5);
-    let mut pre = PreprocessConfig::default();
-    let radarloc_lidar_net::QuantizerConfig::Polar { circular, .. } = &mut pre.quantizer else {
-        unreachable!("polar by default")
-    };
-    *circular = true;
-    // the street plus clutter all around (the street alone leaves the seam empty)
-    let mut pts = street(9, 0.0, 3000);
-    let mut rng = ChaCha8Rng::seed_from_u64(10);
-    pts.extend((0..1500).map(|_| {
-        [
-            rng.random_range(-30.0..30.0),
-            rng.random_range(-30.0..30.0),
-            rng.random_range(-0.5..3.0),
-        ]
-    }));
-    let base = preprocess(&pts, &pre).unwrap();
+    let base = preprocess(&cluttered_street(9, 0.0, 10), &circular_polar()).unwrap();
     assert_eq!(base.x_period, Some(360));
     assert!(base.coords.iter().all(|c| (0..360).contains(&c[0])));
     let shifted = |c: &VoxelCloud, k: i32| {
@@ -291,15 +307,10 @@ fn circular_sectors_make_a_small_minkloc_rotation_invariant() {
             .to_vec1()
             .unwrap()
     };
-    let rel = |a: &[f32], b: &[f32]| {
-        let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
-        let n: f32 = a.iter().map(|x| x * x).sum();
-        (d / n).sqrt()
-    };
     let d0 = describe(&base);
     let mut worst = 0f32;
     for k in [8, 176, 184] {
-        let e = rel(&d0, &describe(&shifted(&base, k)));
+        let e = rel_l2(&d0, &describe(&shifted(&base, k)));
         eprintln!("circular, {k} sectors: relative change {e:e}");
         worst = worst.max(e);
     }
@@ -312,7 +323,7 @@ fn circular_sectors_make_a_small_minkloc_rotation_invariant() {
         ..base.clone()
     };
     // the seam is a small part of the cloud: a small but clear change
-    let e = rel(&describe(&open), &describe(&shifted(&open, 184)));
+    let e = rel_l2(&describe(&open), &describe(&shifted(&open, 184)));
     eprintln!("open, 184 sectors: relative change {e:e}");
     assert!(e > 1e-4, "open sector axis unexpectedly invariant ({e})");
 }
@@ -330,21 +341,8 @@ fn half_turn_pooling_is_exactly_invariant_to_a_half_turn() {
     let plain_cfg = MinkLocConfig::default();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let plain = MinkLoc::new(&plain_cfg, vb).unwrap();
-    let mut pre = PreprocessConfig::default();
-    let radarloc_lidar_net::QuantizerConfig::Polar { circular, .. } = &mut pre.quantizer else {
-        unreachable!("polar by default")
-    };
-    *circular = true;
-    let mut pts = street(4, 1.0, 3000);
-    let mut rng = ChaCha8Rng::seed_from_u64(11);
-    pts.extend((0..1500).map(|_| {
-        [
-            rng.random_range(-30.0..30.0),
-            rng.random_range(-30.0..30.0),
-            rng.random_range(-0.5..3.0),
-        ]
-    }));
-    let a = preprocess(&pts, &pre).unwrap();
+    let pre = circular_polar();
+    let a = preprocess(&cluttered_street(4, 1.0, 11), &pre).unwrap();
     let mut turned: Vec<[i32; 3]> = a
         .coords
         .iter()
@@ -361,23 +359,18 @@ fn half_turn_pooling_is_exactly_invariant_to_a_half_turn() {
         assert_eq!(batch.len(), clouds.len());
         m.forward_t(&batch, false).unwrap().to_vec2().unwrap()
     };
-    let rel = |a: &[f32], b: &[f32]| {
-        let d: f32 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
-        let n: f32 = a.iter().map(|x| x * x).sum();
-        (d / n).sqrt()
-    };
     let d = describe(&pooled, &[a.clone(), b.clone(), other.clone()]);
-    let e = rel(&d[0], &d[1]);
+    let e = rel_l2(&d[0], &d[1]);
     assert!(
         e < 1e-5,
         "pooled: the half turn changes the descriptor by {e}"
     );
     assert!(
-        rel(&d[0], &d[2]) > 1e-2,
+        rel_l2(&d[0], &d[2]) > 1e-2,
         "pooled descriptors of two places coincide"
     );
     let d = describe(&plain, &[a.clone(), b]);
-    let e = rel(&d[0], &d[1]);
+    let e = rel_l2(&d[0], &d[1]);
     assert!(
         e > 1e-3,
         "plain network unexpectedly half-turn invariant ({e})"

@@ -3,9 +3,12 @@
 //! kernels and strides, submanifold / strided / transposed / 1×1, empty and single-voxel
 //! inputs, batch > 1, shuffled rows, and several rayon thread counts.
 
+mod conv_check;
+
 use anyhow::Result;
-use candle_core::{Device, Tensor, Var};
-use radarloc_sparse::{sparse_conv, sparse_conv_transpose, CoordinateSet};
+use candle_core::{Device, Tensor};
+use conv_check::{max_abs, randn, run_op};
+use radarloc_sparse::{sparse_conv, CoordinateSet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::{BTreeSet, HashMap};
@@ -185,10 +188,6 @@ fn random_coords(rng: &mut ChaCha8Rng, b: usize, extent: i32, density: f64) -> V
     out
 }
 
-fn randn(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
-    (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
-}
-
 fn downsampled(coords: &[[i32; 4]], s: i32) -> Vec<[i32; 4]> {
     let set: BTreeSet<[i32; 4]> = coords
         .iter()
@@ -202,59 +201,6 @@ fn downsampled(coords: &[[i32; 4]], s: i32) -> Vec<[i32; 4]> {
         })
         .collect();
     set.into_iter().collect()
-}
-
-fn max_abs(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-}
-
-struct Got {
-    y: Vec<f32>,
-    dx: Vec<f32>,
-    dw: Vec<f32>,
-}
-
-/// Runs conv (or transposed conv) with autograd; returns y, dx, dw for the loss Σ y ⊙ g.
-#[allow(clippy::too_many_arguments)]
-fn run_op(
-    transposed: bool,
-    x: &[f32],
-    n_in: usize,
-    cin: usize,
-    w: &[f32],
-    kvol: usize,
-    cout: usize,
-    g: &[f32],
-    map: &Arc<radarloc_sparse::KernelMap>,
-) -> Result<Got> {
-    let dev = Device::Cpu;
-    let xv = Var::from_tensor(&Tensor::from_slice(x, (n_in, cin), &dev)?)?;
-    let wv = Var::from_tensor(&Tensor::from_slice(w, (kvol, cin, cout), &dev)?)?;
-    let y = if transposed {
-        sparse_conv_transpose(xv.as_tensor(), wv.as_tensor(), map)?
-    } else {
-        sparse_conv(xv.as_tensor(), wv.as_tensor(), map)?
-    };
-    let n_out = y.dim(0)?;
-    let gt = Tensor::from_slice(g, (n_out, cout), &dev)?;
-    let loss = (&y * &gt)?.sum_all()?;
-    let grads = loss.backward()?;
-    let get = |v: &Var| -> Result<Vec<f32>> {
-        Ok(grads
-            .get(v.as_tensor())
-            .map(|t| t.flatten_all().and_then(|t| t.to_vec1::<f32>()))
-            .transpose()?
-            .unwrap_or_default())
-    };
-    Ok(Got {
-        y: y.flatten_all()?.to_vec1()?,
-        dx: get(&xv)?,
-        dw: get(&wv)?,
-    })
 }
 
 const TOL: f32 = 2e-4;

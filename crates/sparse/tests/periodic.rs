@@ -2,9 +2,11 @@
 //! sector axis): kernel maps wrap x modulo the period, checked against a direct reference
 //! with values and gradients, plus rotation equivariance and the error / period rules.
 
+mod conv_check;
+
 use anyhow::Result;
-use candle_core::{Device, Tensor, Var};
-use radarloc_sparse::{sparse_conv, CoordinateSet, SparseError};
+use conv_check::{max_abs, randn, run_op, Got};
+use radarloc_sparse::{CoordinateSet, SparseError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashMap;
@@ -26,16 +28,6 @@ fn random_ring(rng: &mut ChaCha8Rng, b: usize, period: i32, density: f64) -> Vec
     out
 }
 
-fn randn(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
-    (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
-}
-
-struct Values {
-    y: Vec<f32>,
-    dx: Vec<f32>,
-    dw: Vec<f32>,
-}
-
 /// Direct reference of `y[o] = Σ_k W_kᵀ x[s·o + d_k]` with the x of `s·o + d_k` taken modulo
 /// `period`, and its gradients for the loss `Σ y ⊙ g`.
 #[allow(clippy::too_many_arguments)]
@@ -47,7 +39,7 @@ fn reference(
     w: &[f32],
     (cin, cout, k, s): (usize, usize, usize, i32),
     period: i32,
-) -> Values {
+) -> Got {
     let row: HashMap<[i32; 4], usize> = fine.iter().enumerate().map(|(r, c)| (*c, r)).collect();
     let c = ((k - 1) / 2) as i32;
     let mut y = vec![0f64; coarse.len() * cout];
@@ -80,7 +72,7 @@ fn reference(
         }
     }
     let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect();
-    Values {
+    Got {
         y: f(y),
         dx: f(dx),
         dw: f(dw),
@@ -93,33 +85,8 @@ fn run(
     g: &[f32],
     (n_in, cin, kvol, cout): (usize, usize, usize, usize),
     map: &Arc<radarloc_sparse::KernelMap>,
-) -> Result<Values> {
-    let dev = Device::Cpu;
-    let xv = Var::from_tensor(&Tensor::from_slice(x, (n_in, cin), &dev)?)?;
-    let wv = Var::from_tensor(&Tensor::from_slice(w, (kvol, cin, cout), &dev)?)?;
-    let y = sparse_conv(xv.as_tensor(), wv.as_tensor(), map)?;
-    let gt = Tensor::from_slice(g, (y.dim(0)?, cout), &dev)?;
-    let grads = (&y * &gt)?.sum_all()?.backward()?;
-    let get = |v: &Var| -> Result<Vec<f32>> {
-        Ok(grads
-            .get(v.as_tensor())
-            .map(|t| t.flatten_all().and_then(|t| t.to_vec1::<f32>()))
-            .transpose()?
-            .unwrap_or_default())
-    };
-    Ok(Values {
-        y: y.flatten_all()?.to_vec1()?,
-        dx: get(&xv)?,
-        dw: get(&wv)?,
-    })
-}
-
-fn max_abs(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+) -> Result<Got> {
+    run_op(false, x, n_in, cin, w, kvol, cout, g, map)
 }
 
 fn check(period: i32, k: usize, s: usize, cin: usize, cout: usize, seed: u64) -> Result<()> {
