@@ -125,7 +125,7 @@ fn ring_key_hits(root: &Path, name: &str, cfg: &TrainLidarConfig) -> AnyResult<V
 /// against eval-mode (running statistics) descriptors. The train-mode pass comes last: it
 /// updates the running statistics of this in-memory copy.
 fn checks(enc: &LidarEncoder, readings: &[Reading], cfg: &TrainLidarConfig) -> AnyResult<()> {
-    use radarloc_lidar_net::{quantize, MinkLocBatch};
+    use radarloc_lidar_net::quantize;
     use radarloc_metric::Encoder;
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
@@ -153,7 +153,7 @@ fn checks(enc: &LidarEncoder, readings: &[Reading], cfg: &TrainLidarConfig) -> A
         rel(&alone, &d),
         between,
     );
-    let batch = MinkLocBatch::new(&clouds)?;
+    let batch = enc.model().batch(&clouds)?;
     let train: Vec<f32> = enc.embed(&batch, true)?.flatten_all()?.to_vec1()?;
     let rels: Vec<f32> = (0..clouds.len())
         .map(|i| {
