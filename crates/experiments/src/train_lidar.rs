@@ -276,11 +276,11 @@ impl TrainLidarConfig {
             return Err(bad("[eval] batch_size must be at least 1".into()));
         }
         if self.model.half_turn_pooling
-            && !self
+            && self
                 .preprocess
                 .quantizer
                 .circular_sectors()
-                .is_some_and(|n| n % 2 == 0)
+                .is_none_or(|n| n % 2 != 0)
         {
             return Err(bad(
                 "[model] half_turn_pooling needs [preprocess.quantizer] kind = \"polar\" with \

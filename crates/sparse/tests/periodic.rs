@@ -151,6 +151,9 @@ fn strided_maps_wrap_an_odd_ring() -> Result<()> {
     Ok(())
 }
 
+/// Output rows by coordinate.
+type ByCoord = HashMap<[i32; 4], Vec<f32>>;
+
 /// A submanifold conv on a circular axis commutes with rotating the ring; without the period
 /// it does not (the cells next to the seam lose their neighbours).
 #[test]
@@ -166,7 +169,7 @@ fn circular_axis_makes_convs_rotation_equivariant() -> Result<()> {
     let w = randn(&mut rng, k * k * k * cin * cout);
     let g = vec![0f32; coords.len() * cout];
     let dims = (coords.len(), cin, k * k * k, cout);
-    let outputs = |periodic: bool| -> Result<(HashMap<[i32; 4], Vec<f32>>, Vec<f32>)> {
+    let outputs = |periodic: bool| -> Result<(ByCoord, Vec<f32>)> {
         let make = |c: Vec<[i32; 4]>| {
             if periodic {
                 CoordinateSet::new_periodic_x(c, 1, period as u32)
@@ -185,7 +188,7 @@ fn circular_axis_makes_convs_rotation_equivariant() -> Result<()> {
             .collect();
         Ok((by_coord, yb))
     };
-    let worst = |(by_coord, yb): (HashMap<[i32; 4], Vec<f32>>, Vec<f32>)| {
+    let worst = |(by_coord, yb): (ByCoord, Vec<f32>)| {
         coords
             .iter()
             .enumerate()
