@@ -1,11 +1,11 @@
 //! LiDAR branch of RadarLoc: the MinkLoc sparse network and its point preprocessing.
 //!
-//! * [`preprocess`]: validation (empty / NaN clouds), ground removal (z below −0.9 m for
+//! * [`preprocess`](mod@preprocess): validation (empty / NaN clouds), ground removal (z below −0.9 m for
 //!   MulRan), polar (1° × 0.3 m × 0.2 m) and Cartesian quantisers, range limits; the
 //!   result is a [`VoxelCloud`] whose every voxel has the constant feature 1. Off by
 //!   default and not in the paper: a circular sector axis (`circular = true`; the
 //!   convolutions wrap the sector index around).
-//! * [`augment`]: seeded training augmentation (jitter, point removal, translation, block
+//! * [`augment`](mod@augment): seeded training augmentation (jitter, point removal, translation, block
 //!   erasing, rotation about z, axis flip; off by default and not in the paper: a horizontal
 //!   shift and a half turn).
 //!
