@@ -2,7 +2,7 @@
 //! constant feature 1 (the MinkLoc input).
 //!
 //! Order (as in the original pipeline): validate → remove the ground → (training only)
-//! augment ([`crate::augment`]) → drop points beyond the quantiser range → quantise.
+//! augment ([`crate::augment`](mod@crate::augment)) → drop points beyond the quantiser range → quantise.
 //!
 //! Bad input handling, never a panic:
 //! * an empty cloud: [`LidarNetError::EmptyCloud`];
