@@ -662,12 +662,8 @@ impl LidarClouds {
                 quantize(&pts, &self.preprocess).map_err(|e| lidar_error(&reading.path, e))
             })
             .collect::<Result<Vec<_>>>()?;
-        if self.half_turns {
-            MinkLocBatch::with_half_turns(&clouds)
-        } else {
-            MinkLocBatch::new(&clouds)
-        }
-        .map_err(|e| ExperimentError::Invalid(format!("batch: {e}")))
+        MinkLocBatch::for_pooling(&clouds, self.half_turns)
+            .map_err(|e| ExperimentError::Invalid(format!("batch: {e}")))
     }
 }
 

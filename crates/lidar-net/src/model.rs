@@ -301,6 +301,16 @@ impl MinkLocBatch {
         })
     }
 
+    /// The batch a network with or without [`MinkLocConfig::half_turn_pooling`] reads:
+    /// [`MinkLocBatch::with_half_turns`] or [`MinkLocBatch::new`].
+    pub fn for_pooling(clouds: &[VoxelCloud], half_turn_pooling: bool) -> Result<Self> {
+        if half_turn_pooling {
+            Self::with_half_turns(clouds)
+        } else {
+            Self::new(clouds)
+        }
+    }
+
     /// The clouds' common sector period; errors on no cloud, an empty cloud or mixed periods.
     fn common_period(clouds: &[VoxelCloud]) -> Result<Option<u32>> {
         if clouds.is_empty() {
@@ -416,11 +426,7 @@ impl MinkLoc {
     /// The batch this network reads for `clouds`: [`MinkLocBatch::with_half_turns`] with
     /// half-turn pooling, else [`MinkLocBatch::new`].
     pub fn batch(&self, clouds: &[VoxelCloud]) -> Result<MinkLocBatch> {
-        if self.half_turn_pooling {
-            MinkLocBatch::with_half_turns(clouds)
-        } else {
-            MinkLocBatch::new(clouds)
-        }
+        MinkLocBatch::for_pooling(clouds, self.half_turn_pooling)
     }
 
     /// Descriptor length.

@@ -214,12 +214,12 @@ impl CoordinateSet {
     }
 
     /// As [`CoordinateSet::new`], with a circular x axis of period `x_period`: every x must
-    /// lie in `0..x_period`, and the kernel maps of stride-1 convolutions on this set (and of
-    /// its coarser sets) wrap x around — cylindrical padding, as for the sector axis of a
-    /// polar quantisation. A strided map pairs `c_i = s · c_o + d_k` with `c_i` taken modulo
-    /// the input's period; [`CoordinateSet::downsample`] gives the coarser set the period
-    /// `ceil(x_period / stride)` (exact when the stride divides it; otherwise the last cell
-    /// of the coarser ring is a partial one).
+    /// lie in `0..x_period`, and every kernel map reading this set (or one of its coarser
+    /// sets) takes the input's x modulo its period — cylindrical padding, as for the sector
+    /// axis of a polar quantisation. [`CoordinateSet::downsample`] gives the coarser set the
+    /// period `ceil(x_period / stride)`: exact when the stride divides it; otherwise the last
+    /// cell of the coarser ring is a partial one, and a strided map of that ring also pairs
+    /// its last output cell with input cell 0.
     pub fn new_periodic_x(
         coords: Vec<[i32; 4]>,
         batch_size: usize,
