@@ -22,6 +22,7 @@ pub use candle_core;
 
 mod config;
 mod error;
+pub mod init;
 pub mod kernels;
 mod model;
 pub mod netvlad;
