@@ -10,8 +10,9 @@ use crate::error::{Result, SimError};
 
 /// Bumped whenever the generator's code changes its output for the same seed and config
 /// (version 2: calibrated worlds — Sejong new town and longer test stretch, open riverside,
-/// shorter pose gap; version 3: the trees of regular rows vary in size).
-pub const GENERATOR_VERSION: u32 = 3;
+/// shorter pose gap; version 3: the trees of regular rows vary in size; version 4: Sejong's
+/// `small` route runs on through 4.9 km of training road after the first test region).
+pub const GENERATOR_VERSION: u32 = 4;
 
 /// The manifest's file name.
 pub const MANIFEST_FILE: &str = "synth.json";

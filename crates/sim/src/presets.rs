@@ -306,9 +306,13 @@ pub fn spec(preset: Preset) -> PresetSpec {
                 zones,
                 water: None,
                 bridge_spacing: 0.0,
-                reverse: (0.25, 0.1),
+                // The reversed stretch of the query traversal lies in the first test
+                // region at `small` scale (425–595 m along the driven route).
+                reverse: (0.0708, 0.0283),
                 tiny: (185.0, 35.0),
-                small: (150.0, 1700.0),
+                // The first test region and 4.9 km of training road after it: about
+                // 4 700 training scans over the two traversals, ten per Sejong test scan.
+                small: (150.0, 6000.0),
                 cruise: 10.0,
                 // 2019-08-20 05:43 UTC and 2019-08-22 06:11 UTC.
                 start_ns: [unix_ns(18_128, 5, 43, 0), unix_ns(18_130, 6, 11, 0)],
