@@ -31,8 +31,12 @@ enum Command {
     Baselines(commands::baselines::Args),
     /// Compute RadarLoc descriptors for a folder of downsampled scans or a tensor (eval mode).
     EmbedRadar(commands::embed_radar::Args),
+    /// Compute MinkLoc descriptors of a folder of LiDAR scans with a train-lidar run (eval mode).
+    EmbedLidar(commands::embed_lidar::Args),
     /// Train RadarLoc and evaluate it beside the baselines (the paper's main experiment).
     TrainRadar(commands::train_radar::Args),
+    /// Evaluate a trained run (RadarLoc, VGG-16/NetVLAD or MinkLoc) on any data root.
+    Evaluate(commands::evaluate::Args),
     /// Train MinkLoc (the LiDAR branch) and evaluate it on every LiDAR evaluation set.
     TrainLidar(commands::train_lidar::Args),
     /// Train (or load) RadarLoc and MinkLoc on the same data and print the paper's Table 3.
@@ -56,6 +60,8 @@ fn main() -> anyhow::Result<()> {
         Command::Synth(args) => commands::synth::run(args),
         Command::Baselines(args) => commands::baselines::run(args),
         Command::EmbedRadar(args) => commands::embed_radar::run(args),
+        Command::EmbedLidar(args) => commands::embed_lidar::run(args),
+        Command::Evaluate(args) => commands::evaluate::run(args),
         Command::TrainRadar(args) => commands::train_radar::run(args),
         Command::TrainLidar(args) => commands::train_lidar::run(args),
         Command::CompareRadarLidar(args) => commands::compare_radar_lidar::run(args),

@@ -29,6 +29,7 @@ use std::path::{Path, PathBuf};
 
 use radarloc_datasets::poses::read_mulran_poses;
 use radarloc_datasets::{DatasetKind, Reading, Sensor};
+use radarloc_experiments::config::ExperimentConfig;
 use radarloc_experiments::prepare::load_eval_sets;
 use radarloc_experiments::train_lidar::{
     load_checkpoint, load_lidar_sets, load_voxels, read_cloud, view_rankings, LidarEncoder,

@@ -154,7 +154,7 @@ pub fn evaluate_set(
     config: &BaselinesConfig,
 ) -> Result<EvaluationReport> {
     if set.map.is_empty() || set.query.is_empty() {
-        return Err(ExperimentError::Invalid(format!(
+        return Err(ExperimentError::Shape(format!(
             "evaluation set {}: {} map and {} query readings; both must be non-empty",
             set.name,
             set.map.len(),
@@ -204,7 +204,7 @@ fn load_grids(set: &'static str, readings: &[Reading]) -> Result<Vec<PolarGrid>>
             let path = r.derived_path(IMAGE_FOLDER);
             let image = read_downsampled(&path, SECTORS, RINGS)?;
             PolarGrid::from_u8(set, i, image.data(), RINGS, SECTORS)
-                .map_err(|e| ExperimentError::Invalid(format!("{}: {e}", path.display())))
+                .map_err(|e| ExperimentError::input(&path, e))
         })
         .collect()
 }

@@ -30,12 +30,13 @@ use radarloc_retrieval::{
     recall_plot_png, EvaluationReport, MethodEvaluation, PlotConfig, QueryRotation,
 };
 
-use crate::config::{load_toml_or_default, write_toml};
+use crate::config::{write_toml, ExperimentConfig};
 use crate::error::{ExperimentError, Result};
+use crate::run_dir::{file_stem, load_checkpoint, utc_stamp, write_atomic};
 use crate::synth::ensure_synthetic;
 use crate::train_lidar::{
-    self, file_stem, load_checkpoint, overlay_toml, utc_stamp, LidarSyntheticConfig, LidarTimings,
-    SubsampleSpec, TrainLidarConfig, TrainLidarRequest, METHOD_SUBSAMPLED,
+    self, LidarSyntheticConfig, LidarTimings, SubsampleSpec, TrainLidarConfig, TrainLidarRequest,
+    METHOD_SUBSAMPLED,
 };
 use crate::train_radar::{self, TrainRadarConfig, TrainRadarRequest};
 
@@ -57,13 +58,9 @@ pub struct CompareConfig {
     pub plot: PlotConfig,
 }
 
-impl CompareConfig {
-    /// Reads a config file as overrides of the defaults, key by key.
-    pub fn from_toml(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
-        overlay_toml(&Self::default(), &text, path)
-    }
+impl ExperimentConfig for CompareConfig {}
 
+impl CompareConfig {
     /// Checks both runs' configurations.
     pub fn validate(&self) -> Result<()> {
         self.radar.validate()?;
@@ -153,11 +150,13 @@ fn weights_paths(p: &Path) -> Result<(PathBuf, Option<PathBuf>)> {
         (p.to_path_buf(), p.parent().map(Path::to_path_buf))
     };
     if !ck.is_file() {
-        return Err(ExperimentError::Invalid(format!(
-            "{}: no checkpoint (expected a run folder holding {} or the file itself)",
-            p.display(),
-            train_radar::CHECKPOINT_FILE
-        )));
+        return Err(ExperimentError::bad_run(
+            p,
+            format!(
+                "no checkpoint (expected a run folder holding {} or the file itself)",
+                train_radar::CHECKPOINT_FILE
+            ),
+        ));
     }
     let config = dir
         .map(|d| d.join(train_radar::CONFIG_FILE))
@@ -185,10 +184,11 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
             .join(format!("{}-compare", utc_stamp()))
     });
     if run_dir.join("report.json").exists() {
-        return Err(ExperimentError::Invalid(format!(
-            "{} already holds a comparison: choose another --run-dir",
-            run_dir.display()
-        )));
+        return Err(ExperimentError::RunExists {
+            dir: run_dir.clone(),
+            what: "comparison",
+            hint: "choose another --run-dir".into(),
+        });
     }
     std::fs::create_dir_all(&run_dir).map_err(|e| ExperimentError::io(&run_dir, e))?;
     write_toml(&run_dir.join(train_radar::CONFIG_FILE), cfg)?;
@@ -202,6 +202,15 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
             dir
         }
     };
+    // The unseen world (synthetic default only), evaluated by both runs after training.
+    let unseen_root = match (&req.data_root, cfg.synthetic.unseen_seed) {
+        (None, Some(seed)) => {
+            let dir = req.repo_root.join(&cfg.synthetic.unseen_folder);
+            ensure_synthetic(&cfg.synthetic.synth_config_of(seed)?, &dir)?;
+            Some(dir)
+        }
+        _ => None,
+    };
     let seconds_data = started.elapsed().as_secs_f64();
 
     // Radar.
@@ -211,7 +220,7 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
     if let Some(w) = &req.radar_weights {
         let (ck, config) = weights_paths(w)?;
         if let Some(c) = config {
-            let trained: TrainRadarConfig = load_toml_or_default(Some(&c))?;
+            let trained = TrainRadarConfig::from_toml(&c)?;
             radar_cfg.network = trained.network;
             radar_cfg.model = trained.model;
             radar_cfg.vgg = trained.vgg;
@@ -229,6 +238,7 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         run_dir: Some(radar_dir.clone()),
         resume: radar_resume,
         with_runs: Vec::new(),
+        unseen_root: unseen_root.clone(),
     })?;
     let radar_sets: Vec<&EvaluationReport> = radar
         .sets
@@ -236,10 +246,10 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         .filter(|s| s.dataset == radarloc_datasets::DatasetKind::Mulran.name())
         .collect();
     if radar_sets.is_empty() {
-        return Err(ExperimentError::Invalid(format!(
-            "no MulRan radar evaluation set under {}",
-            data_root.display()
-        )));
+        return Err(ExperimentError::no_data(
+            &data_root,
+            "no MulRan radar evaluation set",
+        ));
     }
 
     // LiDAR, with the radar sets' sizes for the subsampled evaluation.
@@ -272,6 +282,7 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         run_dir: Some(lidar_dir.clone()),
         resume: lidar_resume,
         subsample,
+        unseen_root,
     })?;
 
     let table = table3(&radar_sets, &lidar.sets);
@@ -462,11 +473,95 @@ fn write_outputs(
         for radius in &r.config.radii_m {
             let png = recall_plot_png(&combined, *radius, &cfg.plot)?;
             let name = format!("recall_{}_{}m.png", file_stem(&r.set), radius);
-            let path = dir.join(&name);
-            std::fs::write(&path, png).map_err(|e| ExperimentError::io(&path, e))?;
+            write_atomic(&dir.join(&name), &png)?;
             md.push_str(&format!("\n![Recall@N {} {radius} m]({name})\n", r.set));
         }
     }
-    let path = dir.join("report.md");
-    std::fs::write(&path, md).map_err(|e| ExperimentError::io(&path, e))
+    write_atomic(&dir.join("report.md"), md.as_bytes())
+}
+
+/// The options of `compare-radar-lidar`.
+#[derive(Debug, Clone, Default)]
+pub struct CompareOptions {
+    /// `--data-root`.
+    pub data_root: Option<PathBuf>,
+    /// `--paper`: the paper's settings (`configs/compare.toml`).
+    pub paper: bool,
+    /// `--config`.
+    pub config: Option<PathBuf>,
+    /// `--radar-weights`.
+    pub radar_weights: Option<PathBuf>,
+    /// `--lidar-weights`.
+    pub lidar_weights: Option<PathBuf>,
+    /// `--radar-epochs`.
+    pub radar_epochs: Option<usize>,
+    /// `--lidar-epochs`.
+    pub lidar_epochs: Option<usize>,
+    /// `--run-dir`.
+    pub run_dir: Option<PathBuf>,
+    /// `--quiet`.
+    pub quiet: bool,
+}
+
+/// The resolved configuration of the options: `--config`, else the paper's file with
+/// `--paper`, else the synthetic default without a data root, else the paper's values.
+pub fn resolve_compare_config(o: &CompareOptions, repo_root: &Path) -> Result<CompareConfig> {
+    let mut config = match (&o.config, o.paper, &o.data_root) {
+        (Some(c), _, _) => CompareConfig::from_toml(c)?,
+        (None, true, _) => CompareConfig::from_toml(&repo_root.join(crate::config::COMPARE_PAPER))?,
+        (None, false, None) => {
+            CompareConfig::from_toml(&repo_root.join(crate::config::COMPARE_SYNTHETIC))?
+        }
+        (None, false, Some(_)) => CompareConfig::default(),
+    };
+    if let Some(e) = o.radar_epochs {
+        config.radar.train.epochs = e;
+    }
+    if let Some(e) = o.lidar_epochs {
+        config.lidar.train.epochs = e;
+    }
+    if o.quiet {
+        config.radar.train.progress = false;
+        config.lidar.train.progress = false;
+    }
+    Ok(config)
+}
+
+/// Runs `compare-radar-lidar` as the options say and returns what the command prints.
+pub fn compare_command(o: &CompareOptions, repo_root: &Path) -> Result<String> {
+    use std::fmt::Write as _;
+    let report = run(&CompareRequest {
+        config: resolve_compare_config(o, repo_root)?,
+        data_root: o.data_root.clone(),
+        repo_root: repo_root.to_path_buf(),
+        run_dir: o.run_dir.clone(),
+        radar_weights: o.radar_weights.clone(),
+        lidar_weights: o.lidar_weights.clone(),
+    })?;
+    let mut out = String::from("Recall@1 (Table 3 layout; Ring key on radar for reference)\n\n");
+    out.push_str(&table3_markdown(&report.table));
+    out.push('\n');
+    for e in &report.table {
+        let _ = writeln!(
+            out,
+            "{:<20} {:<22} {:>6} map {:>6} queries",
+            e.set, e.method, e.map_scans, e.query_scans
+        );
+    }
+    let t = &report.lidar_timings;
+    let _ = writeln!(
+        out,
+        "LiDAR: training {:.2} scans/s; inference {:.1} ms/scan network + {:.1} ms/scan read/quantise",
+        t.train_scans_per_s, t.eval_network_ms_per_scan, t.eval_preprocess_ms_per_scan
+    );
+    let _ = writeln!(
+        out,
+        "run folder {} (wall time {:.0} s: data {:.0} s, radar training {:.0} s, LiDAR training {:.0} s)",
+        report.run_dir.display(),
+        report.seconds_total,
+        report.seconds_data,
+        report.radar.seconds_train,
+        report.lidar.seconds_train
+    );
+    Ok(out)
 }

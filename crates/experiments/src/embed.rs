@@ -97,19 +97,23 @@ impl EmbedOptions {
     ) -> Result<Self> {
         let config = run.join(crate::train_radar::CONFIG_FILE);
         if !config.is_file() {
-            return Err(ExperimentError::Invalid(format!(
-                "{}: no such file (not a train-radar run folder)",
-                config.display()
-            )));
+            return Err(ExperimentError::bad_run(
+                &config,
+                "no such file (not a train-radar run folder)",
+            ));
         }
-        let cfg: crate::train_radar::TrainRadarConfig =
-            crate::config::load_toml_or_default(Some(&config))?;
+        let cfg =
+            <crate::train_radar::TrainRadarConfig as crate::config::ExperimentConfig>::from_toml(
+                &config,
+            )?;
         if cfg.network != crate::train_radar::RadarModelKind::Radarloc {
-            return Err(ExperimentError::Invalid(format!(
-                "{}: the run trained {}, embed-radar embeds RadarLoc",
-                config.display(),
-                cfg.network.name()
-            )));
+            return Err(ExperimentError::bad_run(
+                &config,
+                format!(
+                    "the run trained {}, embed-radar embeds RadarLoc",
+                    cfg.network.name()
+                ),
+            ));
         }
         cfg.validate()?;
         Ok(Self {
@@ -144,7 +148,7 @@ pub struct EmbedSummary {
 fn candle_err(
     what: &Path,
 ) -> impl Fn(radarloc_radar_net::candle_core::Error) -> ExperimentError + '_ {
-    move |e| ExperimentError::Invalid(format!("{}: {e}", what.display()))
+    move |e| ExperimentError::input(what, e)
 }
 
 /// Output format from the extension.
@@ -162,10 +166,10 @@ fn out_format(out: &Path) -> Result<OutFormat> {
     {
         Some("npy") => Ok(OutFormat::Npy),
         Some("safetensors") => Ok(OutFormat::Safetensors),
-        _ => Err(ExperimentError::Invalid(format!(
-            "{}: output must end in .npy or .safetensors",
-            out.display()
-        ))),
+        _ => Err(ExperimentError::input(
+            out,
+            "output must end in .npy or .safetensors",
+        )),
     }
 }
 
@@ -185,10 +189,7 @@ fn list_pngs(dir: &Path) -> Result<Vec<PathBuf>> {
     }
     files.sort();
     if files.is_empty() {
-        return Err(ExperimentError::Invalid(format!(
-            "{}: no .png scans found",
-            dir.display()
-        )));
+        return Err(ExperimentError::input(dir, "no .png scans found"));
     }
     Ok(files)
 }
@@ -226,29 +227,30 @@ fn read_input_tensor_of_size(path: &Path, height: usize, width: usize) -> Result
         None if map.len() == 1 => map
             .into_values()
             .next()
-            .ok_or_else(|| ExperimentError::Invalid("unreachable".into()))?,
+            .ok_or_else(|| ExperimentError::input(path, "no tensor"))?,
         None => {
             let mut names: Vec<_> = map.keys().cloned().collect();
             names.sort();
-            return Err(ExperimentError::Invalid(format!(
-                "{}: no tensor named `x` and not exactly one tensor (found {names:?})",
-                path.display()
-            )));
+            return Err(ExperimentError::input(
+                path,
+                format!("no tensor named `x` and not exactly one tensor (found {names:?})"),
+            ));
         }
     };
     let dims = x.dims().to_vec();
     if !matches!(dims.as_slice(), &[b, 1, h, w] if b > 0 && h == height && w == width) {
-        return Err(ExperimentError::Invalid(format!(
-            "{}: input tensor has shape {dims:?}, expected (B, 1, {height}, {width}) with B > 0",
-            path.display()
-        )));
+        return Err(ExperimentError::input(
+            path,
+            format!(
+                "input tensor has shape {dims:?}, expected (B, 1, {height}, {width}) with B > 0"
+            ),
+        ));
     }
     if !x.dtype().is_float() {
-        return Err(ExperimentError::Invalid(format!(
-            "{}: input tensor has dtype {:?}, expected a float",
-            path.display(),
-            x.dtype()
-        )));
+        return Err(ExperimentError::input(
+            path,
+            format!("input tensor has dtype {:?}, expected a float", x.dtype()),
+        ));
     }
     let x = x.to_dtype(DType::F32).map_err(candle_err(path))?;
     let flat = x
@@ -257,14 +259,16 @@ fn read_input_tensor_of_size(path: &Path, height: usize, width: usize) -> Result
         .map_err(candle_err(path))?;
     if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
         let per = height * width;
-        return Err(ExperimentError::Invalid(format!(
-            "{}: input tensor holds a non-finite value ({}) at batch {}, row {}, column {}",
-            path.display(),
-            flat[i],
-            i / per,
-            (i % per) / width,
-            i % width
-        )));
+        return Err(ExperimentError::input(
+            path,
+            format!(
+                "input tensor holds a non-finite value ({}) at batch {}, row {}, column {}",
+                flat[i],
+                i / per,
+                (i % per) / width,
+                i % width
+            ),
+        ));
     }
     Ok(x)
 }
@@ -290,24 +294,24 @@ fn descriptors(net: &RadarLoc, x: &Tensor) -> Result<Tensor> {
 pub fn embed_radar(options: &EmbedOptions) -> Result<EmbedSummary> {
     out_format(&options.out)?;
     if options.batch_size == 0 {
-        return Err(ExperimentError::Invalid(
+        return Err(ExperimentError::Shape(
             "batch size must be at least 1".into(),
         ));
     }
     options.normalize.validate()?;
     let pre = &options.preprocess;
     if pre.width == 0 || pre.height == 0 || pre.width > INPUT_WIDTH || pre.height > INPUT_HEIGHT {
-        return Err(ExperimentError::Invalid(format!(
+        return Err(ExperimentError::Shape(format!(
             "input size {} × {} must be positive and at most {INPUT_WIDTH} × {INPUT_HEIGHT}",
             pre.width, pre.height
         )));
     }
     if let (EmbedInput::Tensor(path), Some(_)) = (&options.input, pre.canonical_period) {
-        return Err(ExperimentError::Invalid(format!(
-            "{}: the model canonicalises the azimuth phase of its u8 input images, so it \
+        return Err(ExperimentError::input(
+            path,
+            "the model canonicalises the azimuth phase of its u8 input images, so it \
              embeds image folders (--images), not normalised tensors",
-            path.display()
-        )));
+        ));
     }
     let net = load_radarloc(&options.weights, &options.network, DType::F32, &Device::Cpu)?;
     let (desc, names) = match &options.input {

@@ -136,16 +136,18 @@ pub fn list_readings(
         }
     }
     if report.sequences.is_empty() {
-        return Err(crate::ExperimentError::Invalid(format!(
-            "no {} data to list under {}{}",
-            sensor.map_or("sensor".to_string(), |s| s.to_string()),
-            data_root.display(),
-            report
-                .skipped
-                .iter()
-                .map(|s| format!("\n  {s}"))
-                .collect::<String>()
-        )));
+        return Err(crate::ExperimentError::no_data(
+            data_root,
+            format!(
+                "no {} data to list{}",
+                sensor.map_or("sensor".to_string(), |s| s.to_string()),
+                report
+                    .skipped
+                    .iter()
+                    .map(|s| format!("\n  {s}"))
+                    .collect::<String>()
+            ),
+        ));
     }
     Ok(report)
 }

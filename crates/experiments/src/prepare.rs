@@ -171,12 +171,14 @@ pub fn load_eval_sets(
         }
     }
     if paths.is_empty() {
-        return Err(ExperimentError::Invalid(format!(
-            "no evaluation set in {}: run `cargo xtask prepare --data-root {} --dataset {}` first",
-            dir.display(),
-            data_root.display(),
-            kind.name()
-        )));
+        return Err(ExperimentError::no_data(
+            &dir,
+            format!(
+                "no evaluation set: run `cargo xtask prepare --data-root {} --dataset {}` first",
+                data_root.display(),
+                kind.name()
+            ),
+        ));
     }
     paths.sort();
     paths

@@ -1,6 +1,6 @@
 //! The run folder shared by `train-radar`, `train-lidar` and `compare-radar-lidar`: file
-//! names, atomic writes, the per-epoch checkpoint sink, resumable metrics and the Recall@1
-//! rows of `report.json`.
+//! names, creation and refusal, atomic writes, the per-epoch checkpoint sink and resumable
+//! metrics.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -10,8 +10,6 @@ use radarloc_metric::{
     BatchSource, BoxError, Checkpoint, CheckpointSink, Encoder, EpochRecord, TrainOutcome,
     TrainSet, TrainerConfig,
 };
-use radarloc_retrieval::{EvaluationReport, QueryRotation};
-use serde::{Deserialize, Serialize};
 
 use crate::error::{ExperimentError, Result};
 
@@ -30,13 +28,28 @@ struct RunSink {
 }
 
 /// Writes `bytes` to `path` through a temporary file beside it (`<name>.tmp`, so files
-/// differing only in extension never share one) and a rename.
+/// differing only in extension never share one) and a rename, durably: the temporary file
+/// is fsynced before the rename and the folder after it, so a power loss leaves either the
+/// old file or the new one, never a lost or empty one.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| ExperimentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))
+    let mut file = std::fs::File::create(&tmp).map_err(|e| ExperimentError::io(&tmp, e))?;
+    file.write_all(bytes)
+        .and_then(|()| file.sync_all())
+        .map_err(|e| ExperimentError::io(&tmp, e))?;
+    drop(file);
+    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))?;
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    #[cfg(unix)]
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| ExperimentError::io(dir, e))?;
+    Ok(())
 }
 
 impl RunSink {
@@ -102,6 +115,58 @@ where
     Ok((outcome, epochs))
 }
 
+/// The run folder of a request: the resumed one, else the one asked for, else
+/// `runs/<UTC time><suffix>` under the repository root.
+pub(crate) fn choose_run_dir(
+    resume: Option<&Path>,
+    run_dir: Option<&Path>,
+    repo_root: &Path,
+    suffix: &str,
+) -> PathBuf {
+    match (resume, run_dir) {
+        (Some(r), _) => r.to_path_buf(),
+        (None, Some(d)) => d.to_path_buf(),
+        (None, None) => repo_root
+            .join("runs")
+            .join(format!("{}{suffix}", utc_stamp())),
+    }
+}
+
+/// Makes `dir` ready for a fresh run (created; refused when it already holds a checkpoint)
+/// or checks it for a resumed one; `what` names the run in the refusal.
+pub(crate) fn open_run_dir(dir: &Path, resuming: bool, what: &'static str) -> Result<()> {
+    if resuming {
+        if !dir.join(CHECKPOINT_FILE).is_file() {
+            return Err(ExperimentError::bad_run(
+                dir.join(CHECKPOINT_FILE),
+                "no checkpoint to resume from",
+            ));
+        }
+        return Ok(());
+    }
+    if dir.join(CHECKPOINT_FILE).exists() {
+        return Err(ExperimentError::RunExists {
+            dir: dir.to_path_buf(),
+            what,
+            hint: format!("pass --resume {} to continue it", dir.display()),
+        });
+    }
+    std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))
+}
+
+/// Reads a `checkpoint.safetensors`.
+pub fn load_checkpoint(path: &Path) -> Result<Checkpoint> {
+    let bytes = std::fs::read(path).map_err(|e| ExperimentError::io(path, e))?;
+    Checkpoint::from_bytes(&bytes).map_err(|e| ExperimentError::bad_run(path, e))
+}
+
+/// The checkpoint of the run in `dir`, with metrics lines past it dropped (for a resume).
+pub(crate) fn read_checkpoint(dir: &Path) -> Result<Checkpoint> {
+    let ck = load_checkpoint(&dir.join(CHECKPOINT_FILE))?;
+    truncate_metrics(&dir.join(METRICS_FILE), ck.epochs_done)?;
+    Ok(ck)
+}
+
 /// Drops metrics lines of epochs not in the checkpoint (a crash between the two writes).
 pub(crate) fn truncate_metrics(path: &Path, epochs_done: usize) -> Result<()> {
     if !path.is_file() {
@@ -111,7 +176,7 @@ pub(crate) fn truncate_metrics(path: &Path, epochs_done: usize) -> Result<()> {
     let mut kept = String::new();
     for (n, line) in text.lines().enumerate() {
         let rec: EpochRecord = serde_json::from_str(line)
-            .map_err(|e| ExperimentError::Invalid(format!("{}:{}: {e}", path.display(), n + 1)))?;
+            .map_err(|e| ExperimentError::bad_run(path, format!("line {}: {e}", n + 1)))?;
         if rec.epoch < epochs_done {
             kept.push_str(line);
             kept.push('\n');
@@ -156,36 +221,6 @@ pub fn utc_stamp() -> String {
         (rem % 3600) / 60,
         rem % 60
     )
-}
-
-/// Recall@1 of one method on one set.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Recall1 {
-    /// Evaluation set.
-    pub set: String,
-    /// Method.
-    pub method: String,
-    /// Rotation variant.
-    pub rotation: QueryRotation,
-    /// Recall@1 at 5 m.
-    pub at_5m: Option<f64>,
-    /// Recall@1 at 10 m.
-    pub at_10m: Option<f64>,
-}
-
-/// Recall@1 at 5 m and 10 m of every method on every set.
-pub(crate) fn recall_table(sets: &[EvaluationReport]) -> Vec<Recall1> {
-    sets.iter()
-        .flat_map(|s| {
-            s.methods.iter().map(|m| Recall1 {
-                set: s.set.clone(),
-                method: m.method.clone(),
-                rotation: m.rotation,
-                at_5m: m.result.recall_at(5.0, 1),
-                at_10m: m.result.recall_at(10.0, 1),
-            })
-        })
-        .collect()
 }
 
 #[cfg(test)]

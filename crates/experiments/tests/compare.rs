@@ -4,6 +4,7 @@
 
 use radarloc_datasets::TupleConfig;
 use radarloc_experiments::compare::{run, table3_markdown, CompareConfig, CompareRequest};
+use radarloc_experiments::config::ExperimentConfig;
 use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 use radarloc_experiments::train_lidar::TrainLidarConfig;
 use radarloc_experiments::train_radar::{InputConfig, TrainRadarConfig};

@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use radarloc_datasets::TupleConfig;
+use radarloc_experiments::config::ExperimentConfig;
 use radarloc_experiments::train_lidar::{
     read_cloud, run, SubsampleSpec, TrainLidarConfig, TrainLidarRequest, METHOD, METHOD_SUBSAMPLED,
 };
@@ -130,6 +131,7 @@ fn train_lidar_runs_end_to_end_and_resumes() {
             map: 10,
             query: 12,
         }],
+        unseen_root: None,
     };
     let report = run(&req).unwrap();
     assert_eq!(report.epochs, 2);
@@ -236,6 +238,7 @@ fn missing_lidar_data_is_a_clear_error() {
         run_dir: Some(tmp.path().join("run")),
         resume: None,
         subsample: Vec::new(),
+        unseen_root: None,
     })
     .unwrap_err()
     .to_string();

@@ -99,6 +99,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
         run_dir: Some(run_dir.clone()),
         resume: None,
         with_runs: Vec::new(),
+        unseen_root: None,
     };
     let report = run(&req).unwrap();
 
@@ -308,6 +309,7 @@ fn train_radar_trains_the_vgg_baseline_beside_radarloc_and_resumes() {
         run_dir: Some(run_dir.clone()),
         resume: None,
         with_runs: Vec::new(),
+        unseen_root: None,
     };
     let report = run(&req).unwrap();
     let bdir = run_dir.join("vgg16-netvlad");
@@ -397,6 +399,7 @@ fn missing_data_root_is_a_clear_error() {
         run_dir: Some(tmp.path().join("run")),
         resume: None,
         with_runs: Vec::new(),
+        unseen_root: None,
     };
     let err = run(&req).unwrap_err().to_string();
     assert!(err.contains("nowhere") && err.contains("MulRan"), "{err}");

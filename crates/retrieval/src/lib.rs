@@ -37,6 +37,7 @@ pub mod report;
 pub mod ringkey;
 pub mod rotation;
 pub mod scancontext;
+pub mod trajectory;
 
 pub use error::{Result, RetrievalError};
 pub use geo::{Position, PositionIndex};
@@ -50,3 +51,4 @@ pub use rotation::{random_column_shifts, random_yaw_angles, QueryRotation};
 pub use scancontext::{
     scancontext_distance, ScanContextConfig, ScanContextIndex, ScanContextMatch,
 };
+pub use trajectory::{trajectory_plot_png, TrajectoryPoint};

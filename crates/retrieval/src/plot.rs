@@ -2,9 +2,8 @@
 //! solid for recorded queries and dashed for randomly rotated ones.
 //!
 //! Pure Rust: plotters draws into an RGB buffer with its `ab_glyph` text renderer and the
-//! bundled DejaVu Sans font (no system fonts or freetype), and `image` encodes the PNG.
+//! bundled DejaVu Sans font (no system fonts or freetype), and `png` encodes it.
 
-use image::{codecs::png::PngEncoder, ImageEncoder};
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -31,9 +30,9 @@ impl Default for PlotConfig {
     }
 }
 
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
-fn plot_err(e: impl std::fmt::Display) -> RetrievalError {
+pub(crate) fn plot_err(e: impl std::fmt::Display) -> RetrievalError {
     RetrievalError::Plot(e.to_string())
 }
 
@@ -43,15 +42,7 @@ pub fn recall_plot_png(
     radius_m: f64,
     config: &PlotConfig,
 ) -> Result<Vec<u8>> {
-    if config.width < 200 || config.height < 150 {
-        return Err(RetrievalError::InvalidConfig {
-            field: "width/height",
-            reason: format!(
-                "{} x {} is too small for a plot (min 200 x 150)",
-                config.width, config.height
-            ),
-        });
-    }
+    check_size(config)?;
     let curves: Vec<(String, QueryRotation, Vec<f64>)> = report
         .methods
         .iter()
@@ -69,9 +60,7 @@ pub fn recall_plot_png(
             report.set
         )));
     }
-    // The registry lives inside plotters; registering the same bytes again is harmless.
-    plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular())
-        .map_err(|_| RetrievalError::Plot("the bundled DejaVu Sans font did not parse".into()))?;
+    register_font()?;
 
     let (w, h) = (config.width, config.height);
     let mut rgb = vec![255u8; w as usize * h as usize * 3];
@@ -148,11 +137,41 @@ pub fn recall_plot_png(
             .map_err(plot_err)?;
         root.present().map_err(plot_err)?;
     }
+    encode_rgb_png(&rgb, w, h)
+}
+
+/// PNG bytes of an RGB buffer.
+pub(crate) fn encode_rgb_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>> {
     let mut png = Vec::new();
-    PngEncoder::new(&mut png)
-        .write_image(&rgb, w, h, image::ExtendedColorType::Rgb8)
-        .map_err(plot_err)?;
+    let mut encoder = png::Encoder::new(&mut png, w, h);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Balanced);
+    encoder.set_filter(png::Filter::Adaptive);
+    let mut writer = encoder.write_header().map_err(plot_err)?;
+    writer.write_image_data(rgb).map_err(plot_err)?;
+    writer.finish().map_err(plot_err)?;
     Ok(png)
+}
+
+/// Registers the bundled DejaVu Sans font under [`FONT`] (harmless when repeated).
+pub(crate) fn register_font() -> Result<()> {
+    plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular())
+        .map_err(|_| RetrievalError::Plot("the bundled DejaVu Sans font did not parse".into()))
+}
+
+/// Errors for plots smaller than 200 × 150 pixels.
+pub(crate) fn check_size(config: &PlotConfig) -> Result<()> {
+    if config.width < 200 || config.height < 150 {
+        return Err(RetrievalError::InvalidConfig {
+            field: "width/height",
+            reason: format!(
+                "{} x {} is too small for a plot (min 200 x 150)",
+                config.width, config.height
+            ),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]

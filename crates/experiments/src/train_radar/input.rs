@@ -1,0 +1,279 @@
+//! Radar network inputs: a prepared 384 × 128 image (or a raw scan rotated and downsampled
+//! in memory) to a normalised network input, the training batch source, and the images an
+//! evaluation set is described from.
+
+use candle_core::{Device, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use radarloc_datasets::Reading;
+use radarloc_metric::{BatchSource, BoxError};
+use radarloc_polar::{
+    canonicalize_azimuth_phase_in_place, decode_scan_file, downsample_scan, flip_azimuth_in_place,
+    normalize, read_downsampled, resize_area, roll_azimuth_in_place, train_transform, DecodeConfig,
+    NormalizeConfig, PolarImage, RadarAugmentConfig, NETWORK_SIZE, SCAN_CONTEXT_SIZE,
+};
+
+use super::config::{InputConfig, TrainRadarConfig};
+use crate::error::{ExperimentError, Result};
+
+/// How [`input_image`] turns a prepared image into a network input.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct InputTransform {
+    /// Azimuth roll in columns of the prepared 384-column image.
+    pub roll: isize,
+    /// Mirror the azimuth axis (the training batch flip).
+    pub flip: bool,
+    /// Canonicalise the azimuth phase modulo this period (input columns).
+    pub canonical_period: Option<usize>,
+}
+
+/// A prepared 384 × 128 image to a network input: rolled along azimuth by `t.roll`
+/// columns of the prepared image (before the downsampling with `roll_before_resize`, else
+/// rounded to whole input columns after it), downsampled to the input size, then flipped
+/// and phase-canonicalised at the input resolution as `t` says.
+pub(crate) fn input_image(
+    mut img: PolarImage<u8>,
+    input: InputConfig,
+    t: InputTransform,
+) -> Result<PolarImage<u8>> {
+    let same = input.width == NETWORK_SIZE.width && input.height == NETWORK_SIZE.height;
+    if input.roll_before_resize || same {
+        roll_azimuth_in_place(&mut img, t.roll);
+    }
+    let mut out = if same {
+        img
+    } else {
+        resize_area(&img, input.width, input.height)?
+    };
+    if !input.roll_before_resize && !same {
+        let cols = (t.roll as f64 * input.width as f64 / NETWORK_SIZE.width as f64).round();
+        roll_azimuth_in_place(&mut out, cols as isize);
+    }
+    if t.flip {
+        flip_azimuth_in_place(&mut out);
+    }
+    if let Some(p) = t.canonical_period {
+        canonicalize_azimuth_phase_in_place(&mut out, p)?;
+    }
+    Ok(out)
+}
+
+/// The prepared 384 × 128 image of a reading.
+pub(crate) fn prepared_network_image(reading: &Reading) -> Result<PolarImage<u8>> {
+    let path = reading.derived_path(&NETWORK_SIZE.folder_name());
+    Ok(read_downsampled(
+        &path,
+        NETWORK_SIZE.width,
+        NETWORK_SIZE.height,
+    )?)
+}
+
+/// The prepared 120 × 40 image of a reading.
+pub(crate) fn prepared_scan_context_image(reading: &Reading) -> Result<PolarImage<u8>> {
+    let path = reading.derived_path(&SCAN_CONTEXT_SIZE.folder_name());
+    Ok(read_downsampled(
+        &path,
+        SCAN_CONTEXT_SIZE.width,
+        SCAN_CONTEXT_SIZE.height,
+    )?)
+}
+
+/// The largest training roll in prepared-image columns (`max_roll_deg` of 384 columns).
+fn max_roll_columns(augment: &RadarAugmentConfig) -> i64 {
+    (NETWORK_SIZE.width as f64 * f64::from(augment.max_roll_deg) / 360.0).floor() as i64
+}
+
+/// Stacks normalised inputs into a `(B, 1, H, W)` batch.
+pub(crate) fn to_batch(images: &[PolarImage<f32>], input: InputConfig) -> Result<Tensor> {
+    let mut data = Vec::with_capacity(images.len() * input.width * input.height);
+    for img in images {
+        data.extend_from_slice(img.data());
+    }
+    Ok(Tensor::from_vec(
+        data,
+        (images.len(), 1, input.height, input.width),
+        &Device::Cpu,
+    )
+    .map_err(radarloc_metric::MetricError::from)?)
+}
+
+/// How a model turns prepared images into inputs (its config's input, normalisation and
+/// canonical period).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct InputSpec {
+    pub input: InputConfig,
+    pub normalize: NormalizeConfig,
+    pub canonical_period: Option<usize>,
+}
+
+impl InputSpec {
+    /// The spec of a config.
+    pub fn of(cfg: &TrainRadarConfig) -> Self {
+        Self {
+            input: cfg.input,
+            normalize: cfg.normalize,
+            canonical_period: cfg.canonical_period(),
+        }
+    }
+
+    /// The normalised evaluation input of a prepared image (no roll, no flip).
+    pub fn eval_input(&self, img: &PolarImage<u8>) -> Result<PolarImage<f32>> {
+        let t = InputTransform {
+            canonical_period: self.canonical_period,
+            ..InputTransform::default()
+        };
+        let x = input_image(img.clone(), self.input, t)?;
+        Ok(normalize(&x, &self.normalize)?)
+    }
+}
+
+/// Training / validation images of a list of readings.
+pub(crate) struct RadarImages {
+    readings: Vec<Reading>,
+    augment: RadarAugmentConfig,
+    spec: InputSpec,
+}
+
+impl RadarImages {
+    pub fn new(readings: &[Reading], cfg: &TrainRadarConfig) -> Self {
+        Self {
+            readings: readings.to_vec(),
+            augment: cfg.augment,
+            spec: InputSpec::of(cfg),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.readings.len()
+    }
+
+    /// The batch of `indices`: with a seed, augmented (roll at the prepared resolution,
+    /// one flip decision per batch, erase + speckle on the input); without, as evaluated.
+    pub fn load_batch(&self, indices: &[usize], seed: Option<u64>) -> Result<Tensor> {
+        // One flip decision per batch (before the phase canonicalisation, which it would
+        // otherwise undo).
+        let flip = seed.is_some_and(|s| {
+            ChaCha8Rng::seed_from_u64(s).random::<f32>() < self.augment.flip_probability
+        });
+        let images = indices
+            .par_iter()
+            .enumerate()
+            .map(|(k, &i)| {
+                let reading = self.readings.get(i).ok_or_else(|| {
+                    ExperimentError::Shape(format!(
+                        "batch element {i} out of range ({} readings)",
+                        self.readings.len()
+                    ))
+                })?;
+                let img = prepared_network_image(reading)?;
+                let Some(s) = seed else {
+                    return self.spec.eval_input(&img);
+                };
+                let mut rng = ChaCha8Rng::seed_from_u64(s);
+                rng.set_stream(k as u64 + 1);
+                let m = max_roll_columns(&self.augment);
+                let roll = if m > 0 { rng.random_range(-m..=m) } else { 0 };
+                let t = InputTransform {
+                    roll: roll as isize,
+                    flip,
+                    canonical_period: self.spec.canonical_period,
+                };
+                let x = input_image(img, self.spec.input, t)?;
+                let rest = RadarAugmentConfig {
+                    max_roll_deg: 0.0,
+                    ..self.augment
+                };
+                Ok(train_transform(&x, &rest, &self.spec.normalize, &mut rng)?.0)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        to_batch(&images, self.spec.input)
+    }
+}
+
+impl BatchSource for RadarImages {
+    type Batch = Tensor;
+    fn load(&self, indices: &[usize], seed: Option<u64>) -> std::result::Result<Tensor, BoxError> {
+        self.load_batch(indices, seed)
+            .map_err(|e| Box::new(e) as BoxError)
+    }
+}
+
+/// The two downsampled images of scans, as every method of an evaluation sees them.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ScanImages {
+    /// 384 × 128, for the learned models.
+    pub network: Vec<PolarImage<u8>>,
+    /// 120 × 40, for Ring key and ScanContext.
+    pub scan_context: Vec<PolarImage<u8>>,
+}
+
+impl ScanImages {
+    /// The prepared images of `readings`.
+    pub fn prepared(readings: &[Reading]) -> Result<Self> {
+        let pairs = readings
+            .par_iter()
+            .map(|r| Ok((prepared_network_image(r)?, prepared_scan_context_image(r)?)))
+            .collect::<Result<Vec<_>>>()?;
+        let (network, scan_context) = pairs.into_iter().unzip();
+        Ok(Self {
+            network,
+            scan_context,
+        })
+    }
+
+    /// The raw scans of `readings`, reading `i` rotated by `azimuths[i]` of its raw
+    /// azimuths (modulo their count) and then downsampled as `prepare` does.
+    pub fn raw_rotated(
+        readings: &[Reading],
+        azimuths: &[usize],
+        decode: &DecodeConfig,
+    ) -> Result<Self> {
+        if azimuths.len() != readings.len() {
+            return Err(ExperimentError::Shape(format!(
+                "{} rotations for {} readings",
+                azimuths.len(),
+                readings.len()
+            )));
+        }
+        let pairs = readings
+            .par_iter()
+            .zip(azimuths)
+            .map(|(r, &a)| {
+                let mut scan = decode_scan_file(&r.path, None, decode)?.image;
+                let n = scan.azimuths().max(1);
+                roll_azimuth_in_place(&mut scan, (a % n) as isize);
+                Ok((
+                    downsample_scan(&scan, NETWORK_SIZE)?,
+                    downsample_scan(&scan, SCAN_CONTEXT_SIZE)?,
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let (network, scan_context) = pairs.into_iter().unzip();
+        Ok(Self {
+            network,
+            scan_context,
+        })
+    }
+
+    /// These images, each rolled by whole columns of its own size: `cols[i]` of the
+    /// 384-column image and the same angle rounded to the 120-column image.
+    pub fn column_rolled(&self, cols: &[usize]) -> Self {
+        let roll = |imgs: &[PolarImage<u8>]| -> Vec<PolarImage<u8>> {
+            imgs.iter()
+                .zip(cols)
+                .map(|(img, &c)| {
+                    let mut x = img.clone();
+                    let k = (c as f64 * img.width() as f64 / NETWORK_SIZE.width as f64).round();
+                    roll_azimuth_in_place(&mut x, k as isize);
+                    x
+                })
+                .collect()
+        };
+        Self {
+            network: roll(&self.network),
+            scan_context: roll(&self.scan_context),
+        }
+    }
+}

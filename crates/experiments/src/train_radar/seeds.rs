@@ -1,0 +1,198 @@
+//! `train-radar --seeds 0,1,2`: one run per seed (weights, sampler and augmentation of
+//! every model), in `<folder>/seed-<s>/`, and a summary of every Recall@1 cell over the
+//! seeds: mean, sample standard deviation, minimum and maximum.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{run, TrainRadarReport, TrainRadarRequest};
+use crate::error::{ExperimentError, Result};
+use crate::report::Recall1;
+use crate::run_dir::{choose_run_dir, write_atomic};
+
+/// One cell of the summary: a method on a set, over the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedSummary {
+    /// Evaluation set (`validation` for the validation stretch).
+    pub set: String,
+    /// Row label (method and rotation).
+    pub method: String,
+    /// Recall@1 at 5 m of each seed, in seed order.
+    pub at_5m: Vec<f64>,
+    /// Recall@1 at 10 m of each seed.
+    pub at_10m: Vec<f64>,
+}
+
+/// Mean, sample standard deviation, minimum and maximum of `v`.
+pub fn spread(v: &[f64]) -> (f64, f64, f64, f64) {
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    let min = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (mean, var.sqrt(), min, max)
+}
+
+impl SeedSummary {
+    /// `mean ± std` at 5 m.
+    pub fn fmt_5m(&self) -> String {
+        let (m, s, _, _) = spread(&self.at_5m);
+        format!("{m:.3} ± {s:.3}")
+    }
+    /// `mean ± std` at 10 m.
+    pub fn fmt_10m(&self) -> String {
+        let (m, s, _, _) = spread(&self.at_10m);
+        format!("{m:.3} ± {s:.3}")
+    }
+}
+
+/// What a multi-seed call did (also `summary.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SeedsReport {
+    /// The folder holding `seed-<s>/` runs.
+    pub dir: PathBuf,
+    /// The seeds, in run order.
+    pub seeds: Vec<u64>,
+    /// Each seed's run folder.
+    pub runs: Vec<PathBuf>,
+    /// Every Recall@1 cell over the seeds (validation first).
+    pub cells: Vec<SeedSummary>,
+}
+
+fn label(r: &Recall1) -> String {
+    match r.rotation.label() {
+        "" => r.method.clone(),
+        l => format!("{} ({l})", r.method),
+    }
+}
+
+/// The summary cells of the runs' reports (every run must have the same rows).
+pub fn summarise(reports: &[TrainRadarReport]) -> Result<Vec<SeedSummary>> {
+    let rows = |r: &TrainRadarReport| -> Vec<Recall1> {
+        let mut v = r
+            .validation
+            .as_ref()
+            .map(|v| crate::report::recall_table(std::slice::from_ref(v)))
+            .unwrap_or_default();
+        v.extend(r.recall_at_1.iter().cloned());
+        v
+    };
+    let Some(first) = reports.first() else {
+        return Ok(Vec::new());
+    };
+    let mut cells: Vec<SeedSummary> = rows(first)
+        .iter()
+        .map(|r| SeedSummary {
+            set: r.set.clone(),
+            method: label(r),
+            at_5m: Vec::new(),
+            at_10m: Vec::new(),
+        })
+        .collect();
+    for rep in reports {
+        let rs = rows(rep);
+        if rs.len() != cells.len() {
+            return Err(ExperimentError::Shape(format!(
+                "{}: {} Recall@1 rows, the first seed's run has {}",
+                rep.run_dir.display(),
+                rs.len(),
+                cells.len()
+            )));
+        }
+        for (c, r) in cells.iter_mut().zip(&rs) {
+            c.at_5m.push(r.at_5m.unwrap_or(f64::NAN));
+            c.at_10m.push(r.at_10m.unwrap_or(f64::NAN));
+        }
+    }
+    Ok(cells)
+}
+
+/// The summary as markdown: one row per set and method, mean ± std (min–max) per radius.
+pub fn summary_markdown(s: &SeedsReport) -> String {
+    let seeds: Vec<String> = s.seeds.iter().map(u64::to_string).collect();
+    let mut md = format!(
+        "# train-radar over seeds {}\n\nRecall@1, mean ± sample standard deviation (min–max) over the seeds.\n\n\
+         | set | method | 5 m | 10 m |\n|---|---|---:|---:|\n",
+        seeds.join(", ")
+    );
+    for c in &s.cells {
+        let (_, _, lo5, hi5) = spread(&c.at_5m);
+        let (_, _, lo10, hi10) = spread(&c.at_10m);
+        md.push_str(&format!(
+            "| {} | {} | {} ({lo5:.3}–{hi5:.3}) | {} ({lo10:.3}–{hi10:.3}) |\n",
+            c.set,
+            c.method,
+            c.fmt_5m(),
+            c.fmt_10m()
+        ));
+    }
+    md
+}
+
+/// Trains and evaluates one run per seed into `<run_dir>/seed-<s>` (default run folder
+/// `runs/<UTC time>-seeds`) and writes `summary.json` and `summary.md` there. A seed whose
+/// folder already holds a finished run (`report.json`) is not run again.
+pub fn run_seeds(req: &TrainRadarRequest, seeds: &[u64]) -> Result<SeedsReport> {
+    if seeds.is_empty() {
+        return Err(ExperimentError::Shape("--seeds: no seed given".into()));
+    }
+    let dir = choose_run_dir(None, req.run_dir.as_deref(), &req.repo_root, "-seeds");
+    std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
+    let mut reports = Vec::new();
+    for &seed in seeds {
+        let seed_dir = dir.join(format!("seed-{seed}"));
+        let done = seed_dir.join("report.json");
+        let report = if done.is_file() {
+            read_report(&done)?
+        } else {
+            let mut r = req.clone();
+            r.config.train.seed = seed;
+            r.run_dir = Some(seed_dir.clone());
+            r.resume = seed_dir
+                .join(crate::run_dir::CHECKPOINT_FILE)
+                .is_file()
+                .then(|| seed_dir.clone());
+            log::info!("train-radar: seed {seed} in {}", seed_dir.display());
+            run(&r)?
+        };
+        reports.push(report);
+    }
+    let summary = SeedsReport {
+        dir: dir.clone(),
+        seeds: seeds.to_vec(),
+        runs: reports.iter().map(|r| r.run_dir.clone()).collect(),
+        cells: summarise(&reports)?,
+    };
+    crate::prepare::write_json_atomic(&dir.join("summary.json"), &summary)?;
+    write_atomic(
+        &dir.join("summary.md"),
+        summary_markdown(&summary).as_bytes(),
+    )?;
+    Ok(summary)
+}
+
+fn read_report(path: &Path) -> Result<TrainRadarReport> {
+    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
+    serde_json::from_str(&text).map_err(|e| ExperimentError::Json {
+        path: path.to_path_buf(),
+        source: e,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_is_mean_sample_std_min_max() {
+        let (m, s, lo, hi) = spread(&[0.8, 0.9, 1.0]);
+        assert!((m - 0.9).abs() < 1e-12 && (s - 0.1).abs() < 1e-12);
+        assert_eq!((lo, hi), (0.8, 1.0));
+        assert_eq!(spread(&[0.5]).1, 0.0);
+    }
+}
