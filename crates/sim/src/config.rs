@@ -337,6 +337,10 @@ pub struct SynthConfig {
     pub sensors: Sensors,
     /// Also write preview PNGs (`DIR/preview/`).
     pub preview: bool,
+    /// Drive only the evaluated part of each route (at `small` scale: each preset's
+    /// `small_eval`; Sejong leaves out its training road): for a world used only for
+    /// evaluation, such as the unseen world of the experiments.
+    pub evaluation_only: bool,
     /// Radar model.
     pub radar: RadarConfig,
     /// MulRan LiDAR model (Ouster OS1-64).
@@ -351,6 +355,7 @@ impl Default for SynthConfig {
             seed: 0,
             sensors: Sensors::default(),
             preview: false,
+            evaluation_only: false,
             radar: RadarConfig::default(),
             lidar: LidarConfig::default(),
         }

@@ -128,8 +128,9 @@ pub fn day_plan(spec: &PresetSpec, len: f64, day: usize, scale: Scale, seed: u64
     let pieces = if day == 0 {
         vec![(0.0, len)]
     } else {
-        let s1 = spec.reverse.0 * len;
-        let s2 = (s1 + (spec.reverse.1 * len).min(400.0)).min(len);
+        let within = spec.reverse_within_m.map_or(len, |m| m.min(len));
+        let s1 = spec.reverse.0 * within;
+        let s2 = (s1 + (spec.reverse.1 * within).min(400.0)).min(len);
         vec![(0.0, s2), (s2, s1), (s1, len)]
     };
     let mut stops = vec![Stop {
@@ -346,7 +347,7 @@ pub fn generate(cfg: &SynthConfig, out: &Path, progress: &dyn Progress) -> Resul
     let scenes: Vec<Scene> = cfg
         .presets
         .iter()
-        .map(|&p| presets::build_scene(presets::spec(p), cfg.scale, cfg.seed))
+        .map(|&p| presets::build_scene_for(presets::spec(p), cfg.scale, cfg.seed, cfg.evaluation_only))
         .collect();
     let plans: Vec<Vec<SequencePlan>> = scenes
         .iter()
@@ -402,6 +403,7 @@ pub fn generate(cfg: &SynthConfig, out: &Path, progress: &dyn Progress) -> Resul
         sensors: cfg.sensors,
         config_hash: manifest::config_fingerprint(cfg),
         lidar_stride: cfg.scale.lidar_stride(),
+        evaluation_only: cfg.evaluation_only,
         sequences,
     };
     manifest.write(out)?;

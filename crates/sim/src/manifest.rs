@@ -56,6 +56,9 @@ pub struct Manifest {
     /// stay valid.)
     #[serde(default)]
     pub lidar_stride: usize,
+    /// Written with [`SynthConfig::evaluation_only`] (the evaluated route parts only).
+    #[serde(default)]
+    pub evaluation_only: bool,
     pub sequences: Vec<SequenceEntry>,
 }
 
@@ -158,6 +161,13 @@ impl Manifest {
                 cfg.scale.name()
             ));
         }
+        if self.evaluation_only != cfg.evaluation_only {
+            return Some(if self.evaluation_only {
+                "it holds the evaluated route parts only, the full routes were requested".into()
+            } else {
+                "it holds the full routes, the evaluated parts only were requested".into()
+            });
+        }
         if let Some(p) = cfg.presets.iter().find(|p| !self.presets.contains(p)) {
             return Some(format!("preset {} is missing", p.name()));
         }
@@ -190,8 +200,24 @@ mod tests {
             sensors: cfg.sensors,
             config_hash: config_fingerprint(cfg),
             lidar_stride: cfg.scale.lidar_stride(),
+            evaluation_only: cfg.evaluation_only,
             sequences: Vec::new(),
         }
+    }
+
+    #[test]
+    fn an_evaluation_only_world_does_not_serve_a_full_request() {
+        let full = SynthConfig::default();
+        let eval = SynthConfig {
+            evaluation_only: true,
+            ..SynthConfig::default()
+        };
+        assert_eq!(manifest_of(&full).mismatch(&full), None);
+        assert!(manifest_of(&eval)
+            .mismatch(&full)
+            .unwrap()
+            .contains("evaluated route parts only"));
+        assert!(manifest_of(&full).mismatch(&eval).is_some());
     }
 
     #[test]

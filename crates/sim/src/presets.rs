@@ -75,11 +75,18 @@ pub struct PresetSpec {
     /// Bridges across the water every this many metres (0 = none).
     pub bridge_spacing: f64,
     /// The query traversal's stretch in the opposite direction (other lane): where it
-    /// starts and how long it is, as fractions of the driven route (at most 400 m).
+    /// starts and how long it is, as fractions of the driven route (at most 400 m), or of
+    /// its first `reverse_within_m` metres when given.
     pub reverse: (f64, f64),
+    /// See `reverse`.
+    pub reverse_within_m: Option<f64>,
     /// Route part driven at `tiny` / `small` scale: (start, length) in metres.
     pub tiny: (f64, f64),
     pub small: (f64, f64),
+    /// Route part driven at `small` scale for an evaluation-only world
+    /// ([`crate::SynthConfig::evaluation_only`]; default: `small`): a preset whose `small`
+    /// route also holds training road drives its evaluated part only.
+    pub small_eval: Option<(f64, f64)>,
     /// Cruise speed, m/s.
     pub cruise: f64,
     /// Start of each traversal, Unix nanoseconds.
@@ -308,11 +315,13 @@ pub fn spec(preset: Preset) -> PresetSpec {
                 bridge_spacing: 0.0,
                 // The reversed stretch of the query traversal lies in the first test
                 // region at `small` scale (425–595 m along the driven route).
-                reverse: (0.0708, 0.0283),
+                reverse: (0.25, 0.1),
+                reverse_within_m: Some(1700.0),
                 tiny: (185.0, 35.0),
                 // The first test region and 4.9 km of training road after it: about
                 // 4 700 training scans over the two traversals, ten per Sejong test scan.
                 small: (150.0, 6000.0),
+                small_eval: Some((150.0, 1700.0)),
                 cruise: 10.0,
                 // 2019-08-20 05:43 UTC and 2019-08-22 06:11 UTC.
                 start_ns: [unix_ns(18_128, 5, 43, 0), unix_ns(18_130, 6, 11, 0)],
@@ -346,8 +355,10 @@ pub fn spec(preset: Preset) -> PresetSpec {
             water: None,
             bridge_spacing: 0.0,
             reverse: (0.55, 0.03),
+            reverse_within_m: None,
             tiny: (300.0, 35.0),
             small: (150.0, 500.0),
+            small_eval: None,
             cruise: 7.0,
             // 2019-06-20 and 2019-06-22.
             start_ns: [unix_ns(18_067, 4, 10, 0), unix_ns(18_069, 5, 2, 0)],
@@ -374,8 +385,10 @@ pub fn spec(preset: Preset) -> PresetSpec {
             water: Some((1.0, 0.0, 3050.0)),
             bridge_spacing: 950.0,
             reverse: (0.55, 0.18),
+            reverse_within_m: None,
             tiny: (300.0, 40.0),
             small: (150.0, 650.0),
+            small_eval: None,
             cruise: 11.0,
             // 2019-08-02 and 2019-08-16.
             start_ns: [unix_ns(18_110, 3, 30, 0), unix_ns(18_124, 7, 45, 0)],
@@ -403,8 +416,10 @@ pub fn spec(preset: Preset) -> PresetSpec {
             water: None,
             bridge_spacing: 0.0,
             reverse: (0.55, 0.08),
+            reverse_within_m: None,
             tiny: (200.0, 35.0),
             small: (0.0, 500.0),
+            small_eval: None,
             cruise: 6.5,
             // 2019-01-15 13:06:37 and 2019-01-18 14:14:42 UTC (the traversal names).
             start_ns: [unix_ns(17_911, 13, 6, 37), unix_ns(17_914, 14, 14, 42)],
@@ -556,6 +571,12 @@ fn at_offset(route: &Route, s: f64, off: f64) -> ([f64; 2], f64) {
 
 /// Builds the world of `spec` at `scale`, deterministically from `seed`.
 pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
+    build_scene_for(spec, scale, seed, false)
+}
+
+/// [`build_scene`], of the evaluated route part only when `evaluation_only` (at `small`
+/// scale: [`PresetSpec::small_eval`]).
+pub fn build_scene_for(spec: PresetSpec, scale: Scale, seed: u64, evaluation_only: bool) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_0000 ^ (spec.preset as u64) << 40);
     let local: Vec<[f64; 2]> = spec
         .waypoints
@@ -565,6 +586,7 @@ pub fn build_scene(spec: PresetSpec, scale: Scale, seed: u64) -> Scene {
     let full = Route::from_waypoints(&local, spec.wiggle, spec.smooth_m, &mut rng);
     let (s0, len) = match scale {
         Scale::Tiny => spec.tiny,
+        Scale::Small if evaluation_only => spec.small_eval.unwrap_or(spec.small),
         Scale::Small => spec.small,
         Scale::Paper => (0.0, full.length()),
     };
@@ -1136,6 +1158,22 @@ mod tests {
                 "{p:?}: seed has no effect"
             );
         }
+    }
+
+    #[test]
+    fn an_evaluation_only_sejong_drives_its_test_region_without_the_training_road() {
+        let full = build_scene(spec(Preset::Sejong), Scale::Small, 0);
+        let eval = build_scene_for(spec(Preset::Sejong), Scale::Small, 0, true);
+        assert!((full.route.length() - 6000.0).abs() < 1.0, "{}", full.route.length());
+        assert!((eval.route.length() - 1700.0).abs() < 1.0, "{}", eval.route.length());
+        // The same start; other presets drive the same route either way.
+        let (a, b) = (full.route.at(0.0).0, eval.route.at(0.0).0);
+        assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9);
+        let k = build_scene_for(spec(Preset::Kaist), Scale::Small, 0, true);
+        assert_eq!(
+            k.route.length(),
+            build_scene(spec(Preset::Kaist), Scale::Small, 0).route.length()
+        );
     }
 
     #[test]
