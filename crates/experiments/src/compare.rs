@@ -206,7 +206,7 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
     let unseen_root = match (&req.data_root, cfg.synthetic.unseen_seed) {
         (None, Some(seed)) => {
             let dir = req.repo_root.join(&cfg.synthetic.unseen_folder);
-            ensure_synthetic(&cfg.synthetic.synth_config_of(seed)?, &dir)?;
+            ensure_synthetic(&cfg.synthetic.synth_config_of(seed, true)?, &dir)?;
             Some(dir)
         }
         _ => None,
@@ -239,6 +239,7 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         resume: radar_resume,
         with_runs: Vec::new(),
         unseen_root: unseen_root.clone(),
+        validation_only: false,
     })?;
     let radar_sets: Vec<&EvaluationReport> = radar
         .sets

@@ -100,6 +100,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
         resume: None,
         with_runs: Vec::new(),
         unseen_root: None,
+        validation_only: false,
     };
     let report = run(&req).unwrap();
 
@@ -310,6 +311,7 @@ fn train_radar_trains_the_vgg_baseline_beside_radarloc_and_resumes() {
         resume: None,
         with_runs: Vec::new(),
         unseen_root: None,
+        validation_only: false,
     };
     let report = run(&req).unwrap();
     let bdir = run_dir.join("vgg16-netvlad");
@@ -400,6 +402,7 @@ fn missing_data_root_is_a_clear_error() {
         resume: None,
         with_runs: Vec::new(),
         unseen_root: None,
+        validation_only: false,
     };
     let err = run(&req).unwrap_err().to_string();
     assert!(err.contains("nowhere") && err.contains("MulRan"), "{err}");

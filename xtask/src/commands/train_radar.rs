@@ -45,6 +45,10 @@ pub struct Args {
     /// summary.md with the mean and spread of every Recall@1 cell.
     #[arg(long, value_delimiter = ',')]
     seeds: Vec<u64>,
+    /// Train and report Recall on the validation stretch only, reading no evaluation set
+    /// (for choosing settings).
+    #[arg(long)]
+    validation_only: bool,
     /// Hide the progress bars.
     #[arg(long)]
     quiet: bool,
@@ -62,6 +66,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         run_dir: args.run_dir,
         seed: args.seed,
         seeds: args.seeds,
+        validation_only: args.validation_only,
         quiet: args.quiet,
     };
     print!("{}", train_radar_command(&options, &super::repo_root())?);

@@ -70,20 +70,21 @@ impl Default for LidarSyntheticConfig {
 
 impl LidarSyntheticConfig {
     /// The simulator request of the world of `seed`: the MulRan presets with radar and
-    /// Ouster LiDAR.
-    pub fn synth_config_of(&self, seed: u64) -> Result<SynthConfig> {
+    /// Ouster LiDAR (an evaluation-only world drives the evaluated route parts only).
+    pub fn synth_config_of(&self, seed: u64, evaluation_only: bool) -> Result<SynthConfig> {
         Ok(SynthConfig {
             presets: vec![Preset::Sejong, Preset::Kaist, Preset::Riverside],
             scale: self.scale,
             seed,
             sensors: Sensors::parse("radar,lidar")?,
+            evaluation_only,
             ..SynthConfig::default()
         })
     }
 
     /// The simulator request of the training world.
     pub fn synth_config(&self) -> Result<SynthConfig> {
-        self.synth_config_of(self.seed)
+        self.synth_config_of(self.seed, false)
     }
 }
 

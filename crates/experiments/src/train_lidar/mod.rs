@@ -324,7 +324,7 @@ pub fn unseen_lidar_world(cfg: &TrainLidarConfig, repo_root: &Path) -> Result<Op
         return Ok(None);
     };
     let dir = repo_root.join(&cfg.synthetic.unseen_folder);
-    ensure_synthetic(&cfg.synthetic.synth_config_of(seed)?, &dir)?;
+    ensure_synthetic(&cfg.synthetic.synth_config_of(seed, true)?, &dir)?;
     Ok(Some(dir))
 }
 

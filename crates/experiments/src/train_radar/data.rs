@@ -35,13 +35,15 @@ impl PreparedData {
     }
 }
 
-/// The radar-only simulator request of a synthetic world.
-fn synth_request(cfg: &TrainRadarConfig, seed: u64) -> Result<SynthConfig> {
+/// The radar-only simulator request of a synthetic world (an evaluation-only one drives
+/// the evaluated route parts only).
+fn synth_request(cfg: &TrainRadarConfig, seed: u64, evaluation_only: bool) -> Result<SynthConfig> {
     Ok(SynthConfig {
         presets: Preset::ALL.to_vec(),
         scale: cfg.synthetic.scale,
         seed,
         sensors: Sensors::parse("radar")?,
+        evaluation_only,
         ..SynthConfig::default()
     })
 }
@@ -73,7 +75,7 @@ pub fn prepare_data(
         Some(r) => r.to_path_buf(),
         None => {
             let dir = repo_root.join(&cfg.synthetic.folder);
-            ensure_synthetic(&synth_request(cfg, cfg.synthetic.seed)?, &dir)?;
+            ensure_synthetic(&synth_request(cfg, cfg.synthetic.seed, false)?, &dir)?;
             dir
         }
     };
@@ -119,14 +121,15 @@ fn radar_sets(
 }
 
 /// The unseen world of the synthetic default (`[synthetic] unseen_seed`): the same
-/// presets and scale with another world seed, generated into `[synthetic] unseen_folder`
-/// if absent (`None` without an unseen seed).
+/// presets and scale with another world seed, the evaluated route parts only (no training
+/// road), generated into `[synthetic] unseen_folder` if absent (`None` without an unseen
+/// seed).
 pub fn unseen_world(cfg: &TrainRadarConfig, repo_root: &Path) -> Result<Option<PathBuf>> {
     let Some(seed) = cfg.synthetic.unseen_seed else {
         return Ok(None);
     };
     let dir = repo_root.join(&cfg.synthetic.unseen_folder);
-    ensure_synthetic(&synth_request(cfg, seed)?, &dir)?;
+    ensure_synthetic(&synth_request(cfg, seed, true)?, &dir)?;
     Ok(Some(dir))
 }
 

@@ -86,6 +86,8 @@ pub struct TrainRadarRequest {
     /// A data root evaluated as the unseen column group after training (`None`: the
     /// synthetic default's `[synthetic] unseen_seed` world when no data root is given).
     pub unseen_root: Option<PathBuf>,
+    /// Stop after the validation Recall: no evaluation set is read (for choosing settings).
+    pub validation_only: bool,
 }
 
 /// What a run did (also `report.json`).
@@ -331,11 +333,16 @@ pub fn run(req: &TrainRadarRequest) -> Result<TrainRadarReport> {
     // The final evaluation: the evaluation sets are read here for the first time.
     let t2 = Instant::now();
     let unseen_root = match (&req.unseen_root, &req.data_root) {
+        _ if req.validation_only => None,
         (Some(r), _) => Some(r.clone()),
         (None, None) => unseen_world(cfg, &req.repo_root)?,
         (None, Some(_)) => None,
     };
-    let mut all_sets: Vec<(String, EvaluationSet)> = data.load_sets(cfg)?;
+    let mut all_sets: Vec<(String, EvaluationSet)> = if req.validation_only {
+        Vec::new()
+    } else {
+        data.load_sets(cfg)?
+    };
     if let Some(root) = &unseen_root {
         all_sets.extend(unseen_sets(root, cfg)?);
     }

@@ -33,6 +33,8 @@ pub struct TrainRadarOptions {
     pub seed: Option<u64>,
     /// `--seeds` (one run per seed and a summary).
     pub seeds: Vec<u64>,
+    /// `--validation-only`: train and report the validation Recall, read no evaluation set.
+    pub validation_only: bool,
     /// `--quiet`.
     pub quiet: bool,
 }
@@ -101,6 +103,7 @@ pub fn train_radar_command(o: &TrainRadarOptions, repo_root: &Path) -> Result<St
         resume: o.resume.clone(),
         with_runs: o.with_runs.clone(),
         unseen_root: None,
+        validation_only: o.validation_only,
     };
     let mut out = String::new();
     if !o.seeds.is_empty() {
@@ -136,7 +139,9 @@ pub fn train_radar_command(o: &TrainRadarOptions, repo_root: &Path) -> Result<St
         )));
         out.push('\n');
     }
-    out.push_str(&recall_console_table(&report.recall_at_1));
+    if !report.recall_at_1.is_empty() {
+        out.push_str(&recall_console_table(&report.recall_at_1));
+    }
     let _ = writeln!(
         out,
         "run folder {} (data {:.0} s, training {:.0} s, evaluation {:.0} s)",
