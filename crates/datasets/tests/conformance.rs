@@ -1,7 +1,6 @@
-//! Conformance on the real fixture files (`../shared/fixtures/real`); skipped with a
-//! message when the folder is absent.
-
-mod common;
+//! Conformance on the real fixture files (`real/` of the fixture folder, see
+//! `radarloc-fixtures`): skipped with a message when they are absent, a failure when CI is
+//! set, and `fixtures_present` fails either way.
 
 use std::path::Path;
 
@@ -11,14 +10,20 @@ use radarloc_datasets::{
     Sensor, TimeUnit, Timestamp, TimestampNs, TimestampUs,
 };
 
+const MULRAN: &str = "real/mulran/KAIST03";
 const ROBOTCAR: &str = "real/robotcar/2019-01-10-14-36-48-radar-oxford-10k-partial";
+const KITTI: &str = "real/lidar/kitti00_000094.bin";
+
+#[test]
+fn fixtures_present() {
+    radarloc_fixtures::assert_present(&[MULRAN, ROBOTCAR, KITTI]);
+}
 
 #[test]
 fn mulran_scan_headers_match_both_layouts() -> anyhow::Result<()> {
-    let Some(fx) = common::fixtures() else {
+    let Some(seq_dir) = radarloc_fixtures::require(MULRAN) else {
         return Ok(());
     };
-    let seq_dir = fx.join("real/mulran/KAIST03");
     let raw = MulranSequence::open(&seq_dir)?;
     let scans = raw.radar_scans()?;
     assert_eq!(scans.len(), 1);
@@ -50,10 +55,9 @@ fn mulran_scan_headers_match_both_layouts() -> anyhow::Result<()> {
 
 #[test]
 fn robotcar_timestamps_scans_and_gps_rows() -> anyhow::Result<()> {
-    let Some(fx) = common::fixtures() else {
+    let Some(dir) = radarloc_fixtures::require(ROBOTCAR) else {
         return Ok(());
     };
-    let dir = fx.join(ROBOTCAR);
     let trav = RobotCarTraversal::open(&dir)?;
     let stamps = trav.radar_timestamps()?;
     assert_eq!(
@@ -124,10 +128,9 @@ fn robotcar_timestamps_scans_and_gps_rows() -> anyhow::Result<()> {
 
 #[test]
 fn kitti_bin_through_the_interleaved_reader() -> anyhow::Result<()> {
-    let Some(fx) = common::fixtures() else {
+    let Some(path) = radarloc_fixtures::require(KITTI) else {
         return Ok(());
     };
-    let path = fx.join("real/lidar/kitti00_000094.bin");
     let points = read_ouster_bin(Path::new(&path))?;
     assert_eq!(points.len(), 121_618);
     // Velodyne HDL-64E: ranges up to ~120 m, intensities in [0, 1].

@@ -1,4 +1,5 @@
-//! OpenCV `INTER_AREA` parity on the real fixture scans (`../shared/fixtures/opencv/`).
+//! OpenCV `INTER_AREA` parity on the real fixture scans (`opencv/` of the fixture folder,
+//! see `radarloc-fixtures`).
 
 mod common;
 
@@ -44,8 +45,7 @@ fn golden_sum(fx: &std::path::Path, name: &str) -> anyhow::Result<u64> {
 
 #[test]
 fn area_downsampling_matches_opencv_on_all_fixture_images() -> anyhow::Result<()> {
-    let Some(fx) = common::fixtures("area_downsampling_matches_opencv_on_all_fixture_images")
-    else {
+    let Some(fx) = radarloc_fixtures::root() else {
         return Ok(());
     };
     let cfg = DecodeConfig::default();
@@ -53,33 +53,9 @@ fn area_downsampling_matches_opencv_on_all_fixture_images() -> anyhow::Result<()
     let robotcar = decode_robotcar(&common::robotcar_scan(&fx), &cfg)?.image;
     assert_eq!((mulran.width(), mulran.height()), (400, 3360));
     assert_eq!((robotcar.width(), robotcar.height()), (400, 3768));
-    let cases = [
-        (
-            &mulran,
-            format!("mulran_{}_384x128.png", common::MULRAN_STAMP),
-            384,
-            128,
-        ),
-        (
-            &mulran,
-            format!("mulran_{}_120x40.png", common::MULRAN_STAMP),
-            120,
-            40,
-        ),
-        (
-            &robotcar,
-            format!("robotcar_{}_384x128.png", common::ROBOTCAR_STAMP),
-            384,
-            128,
-        ),
-        (
-            &robotcar,
-            format!("robotcar_{}_120x40.png", common::ROBOTCAR_STAMP),
-            120,
-            40,
-        ),
-    ];
-    for (source, name, w, h) in cases {
+    for (kind, stamp, w, h) in common::OPENCV_IMAGES {
+        let source = if kind == "mulran" { &mulran } else { &robotcar };
+        let name = common::opencv_name(kind, stamp, w, h);
         let (max_diff, differing, sum) = compare(&fx, source, &name, w, h)?;
         let golden = golden_sum(&fx, &name)?;
         assert!(max_diff <= 1, "{name}: max diff {max_diff} > 1 grey level");

@@ -1,5 +1,5 @@
-//! Conformance on the real scans in `../shared/fixtures/real/` (skipped with a message when
-//! the folder is absent).
+//! Conformance on the real scans in `real/` of the fixture folder (see `radarloc-fixtures`):
+//! skipped with a message when they are absent, a failure when CI is set.
 
 mod common;
 
@@ -7,6 +7,23 @@ use radarloc_polar::{
     decode_scan_file, render_cartesian, CartesianConfig, DecodeConfig, PolarScan, ScanLayout,
     TimeUnit,
 };
+
+/// Every fixture this crate's tests read (these and `opencv_parity`'s).
+#[test]
+fn fixtures_present() {
+    let opencv: Vec<String> = common::OPENCV_IMAGES
+        .iter()
+        .map(|&(kind, stamp, w, h)| format!("opencv/{}", common::opencv_name(kind, stamp, w, h)))
+        .collect();
+    let mut files = vec![
+        common::MULRAN_POLAR,
+        common::MULRAN_OXFORD_FORM,
+        common::ROBOTCAR_DIR,
+        "opencv/golden.json",
+    ];
+    files.extend(opencv.iter().map(String::as_str));
+    radarloc_fixtures::assert_present(&files);
+}
 
 fn stamp_of(path: &std::path::Path) -> anyhow::Result<i64> {
     let stem = path
@@ -31,7 +48,7 @@ fn check_encoders(scan: &PolarScan, first: u16) {
 
 #[test]
 fn mulran_scan_sizes_metadata_and_transpose() -> anyhow::Result<()> {
-    let Some(fx) = common::fixtures("mulran_scan_sizes_metadata_and_transpose") else {
+    let Some(fx) = radarloc_fixtures::root() else {
         return Ok(());
     };
     let cfg = DecodeConfig::default();
@@ -73,7 +90,7 @@ fn mulran_scan_sizes_metadata_and_transpose() -> anyhow::Result<()> {
 
 #[test]
 fn robotcar_scan_sizes_and_metadata() -> anyhow::Result<()> {
-    let Some(fx) = common::fixtures("robotcar_scan_sizes_and_metadata") else {
+    let Some(fx) = radarloc_fixtures::root() else {
         return Ok(());
     };
     let mut paths: Vec<_> = std::fs::read_dir(common::robotcar_dir(&fx))?
@@ -109,7 +126,7 @@ fn robotcar_scan_sizes_and_metadata() -> anyhow::Result<()> {
 
 #[test]
 fn both_mulran_layouts_render_the_same_cartesian_view() -> anyhow::Result<()> {
-    let Some(fx) = common::fixtures("both_mulran_layouts_render_the_same_cartesian_view") else {
+    let Some(fx) = radarloc_fixtures::root() else {
         return Ok(());
     };
     let cfg = DecodeConfig::default();

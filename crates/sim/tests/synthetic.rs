@@ -55,17 +55,12 @@ fn dataset() -> &'static (tempfile::TempDir, Manifest) {
     })
 }
 
-fn fixtures() -> Option<PathBuf> {
-    let p = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/fixtures"
-    ));
-    if p.is_dir() {
-        Some(p)
-    } else {
-        eprintln!("skipping: fixtures folder {} is absent", p.display());
-        None
-    }
+/// The OpenCV statistics of the real scans (fixture folder, see `radarloc-fixtures`).
+const GOLDEN: &str = "opencv/golden.json";
+
+#[test]
+fn fixtures_present() {
+    radarloc_fixtures::assert_present(&[GOLDEN]);
 }
 
 #[test]
@@ -286,8 +281,8 @@ fn every_fifth(dir: &Path) -> Vec<PathBuf> {
     files.into_iter().step_by(5).collect()
 }
 
-fn golden(fixtures: &Path, name: &str) -> (f64, f64) {
-    let text = std::fs::read_to_string(fixtures.join("opencv/golden.json")).unwrap();
+fn golden(golden_json: &Path, name: &str) -> (f64, f64) {
+    let text = std::fs::read_to_string(golden_json).unwrap();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let img = &v["images"][name];
     (
@@ -299,16 +294,13 @@ fn golden(fixtures: &Path, name: &str) -> (f64, f64) {
 #[test]
 fn downsampled_radar_statistics_are_within_30_percent_of_the_real_scans() {
     let (dir, _) = dataset();
-    // The real MulRan figures (KAIST03 fixture), as stated in the issue; checked against
-    // golden.json when the fixtures are present.
+    // The real MulRan figures (KAIST03 fixture, rounded), replaced by golden.json's exact
+    // ones when the fixtures are present, which also add the RobotCar scan.
     let mut mulran = (0.041, 0.045);
     let mut robotcar = None;
-    if let Some(fx) = fixtures() {
-        mulran = golden(fx.as_path(), "mulran_1567410201812840928_384x128.png");
-        robotcar = Some(golden(
-            fx.as_path(),
-            "robotcar_1547131046353776_384x128.png",
-        ));
+    if let Some(json) = radarloc_fixtures::require(GOLDEN) {
+        mulran = golden(&json, "mulran_1567410201812840928_384x128.png");
+        robotcar = Some(golden(&json, "robotcar_1547131046353776_384x128.png"));
     }
     let within = |got: (f64, f64), want: (f64, f64), what: &str| {
         eprintln!(

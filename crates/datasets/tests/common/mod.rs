@@ -10,20 +10,6 @@ pub const MULRAN_POLAR: (u32, u32) = (3360, 400);
 pub const MULRAN_OXFORD: (u32, u32) = (400, 3371);
 pub const ROBOTCAR: (u32, u32) = (400, 3779);
 
-/// The shared fixtures folder beside the repository, or `None` (with a message).
-pub fn fixtures() -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/fixtures"
-    ));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: fixtures folder {} is absent", dir.display());
-        None
-    }
-}
-
 /// Writes an 8-bit gray PNG of `rows` × `cols` with a simple pattern.
 pub fn write_gray_png(path: &Path, rows: u32, cols: u32) {
     std::fs::create_dir_all(path.parent().unwrap()).unwrap();
