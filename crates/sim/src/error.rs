@@ -31,7 +31,7 @@ pub enum SimError {
     Png {
         path: PathBuf,
         #[source]
-        source: image::ImageError,
+        source: png::EncodingError,
     },
     /// The `synth.json` manifest is malformed.
     #[error("malformed manifest {path}: {reason}")]

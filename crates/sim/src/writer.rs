@@ -11,9 +11,6 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use image::codecs::png::{CompressionType, FilterType, PngEncoder};
-use image::{ExtendedColorType, ImageEncoder};
-
 use crate::error::{Result, SimError};
 use crate::radar::RadarScan;
 
@@ -41,25 +38,56 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 /// than zlib level 1 (`examples/png_levels.rs`).
 pub fn write_png_gray(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
     let mut buf = Vec::with_capacity(pixels.len() / 2);
-    PngEncoder::new_with_quality(&mut buf, CompressionType::Fast, FilterType::Adaptive)
-        .write_image(pixels, width, height, ExtendedColorType::L8)
-        .map_err(|source| SimError::Png {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    encode_png(
+        &mut buf,
+        width,
+        height,
+        pixels,
+        png::ColorType::Grayscale,
+        png::Compression::Fast,
+    )
+    .map_err(|source| SimError::Png {
+        path: path.to_path_buf(),
+        source,
+    })?;
     write_file(path, &buf)
 }
 
 /// Writes an 8-bit RGB PNG (previews).
 pub fn write_png_rgb(path: &Path, width: u32, height: u32, pixels: &[u8]) -> Result<()> {
     let mut buf = Vec::new();
-    PngEncoder::new_with_quality(&mut buf, CompressionType::Default, FilterType::Adaptive)
-        .write_image(pixels, width, height, ExtendedColorType::Rgb8)
-        .map_err(|source| SimError::Png {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    encode_png(
+        &mut buf,
+        width,
+        height,
+        pixels,
+        png::ColorType::Rgb,
+        png::Compression::Balanced,
+    )
+    .map_err(|source| SimError::Png {
+        path: path.to_path_buf(),
+        source,
+    })?;
     write_file(path, &buf)
+}
+
+/// 8-bit PNG of `color` with the adaptive filter.
+fn encode_png(
+    buf: &mut Vec<u8>,
+    width: u32,
+    height: u32,
+    pixels: &[u8],
+    color: png::ColorType,
+    compression: png::Compression,
+) -> std::result::Result<(), png::EncodingError> {
+    let mut encoder = png::Encoder::new(buf, width, height);
+    encoder.set_color(color);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(compression);
+    encoder.set_filter(png::Filter::Adaptive);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(pixels)?;
+    writer.finish()
 }
 
 /// One pose row: time, position (real frame: easting, northing, altitude) and yaw
