@@ -19,7 +19,7 @@ threads=${THREADS:-2}
 only=${ONLY:-all}
 export OMP_NUM_THREADS=$threads OPENBLAS_NUM_THREADS=$threads MKL_NUM_THREADS=$threads
 export RAYON_NUM_THREADS=$threads
-echo "threads $threads, load average at start: $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'); threads $threads, load average at start: $(cut -d' ' -f1-3 /proc/loadavg)"
 
 bench() {
   if [ -n "${BENCH_BIN:-}" ]; then (cd "$root" && "$BENCH_BIN" --bench --noplot "$1" >/dev/null)
@@ -29,14 +29,15 @@ bench() {
 median_s() { "$py" -c 'import json,sys; print(json.load(open(sys.argv[1]))["median"]["point_estimate"]/1e9)' "$1"; }
 peer_s() { "$py" "$root/benches/peers/retrieval_peers.py" "$1" | "$py" -c 'import json,sys; print(json.loads(sys.stdin.readline())["seconds"])'; }
 
-knn_pairs=""; sc_pairs=""
+knn_pairs=""; knn32_pairs=""; sc_pairs=""
 for round in $(seq "$rounds"); do
   if [ "$only" != scancontext ]; then
     f=$(peer_s knn)
     bench knn/
     r=$(median_s "$target/criterion/knn/6000x6000x256_k25/new/estimates.json")
-    echo "round $round kNN 6000x6000x256 k=25: faiss $f s, rust $r s (load $(cut -d' ' -f1 /proc/loadavg))"
-    knn_pairs="$knn_pairs $f:$r"
+    r32=$(median_s "$target/criterion/knn/6000x6000x256_k25_f32/new/estimates.json")
+    echo "round $round kNN 6000x6000x256 k=25: faiss $f s, rust $r s (auto kernel), $r32 s (f32 AVX-512 kernel) (load $(cut -d' ' -f1 /proc/loadavg))"
+    knn_pairs="$knn_pairs $f:$r"; knn32_pairs="$knn32_pairs $f:$r32"
   fi
   if [ "$only" != knn ]; then
     n=$(peer_s scancontext)
@@ -47,13 +48,17 @@ for round in $(seq "$rounds"); do
   fi
 done
 
-"$py" - "$knn_pairs" "$sc_pairs" "$threads" <<'PY'
+"$py" - "$knn_pairs" "$sc_pairs" "$threads" "$knn32_pairs" <<'PY'
 import statistics, sys
 knn = [tuple(map(float, p.split(":"))) for p in sys.argv[1].split()]
 sc = [tuple(map(float, p.split(":"))) for p in sys.argv[2].split()]
+knn32 = [tuple(map(float, p.split(":"))) for p in sys.argv[4].split()]
 if knn:
     r = statistics.median(rust / faiss for faiss, rust in knn)
     print(f"\nkNN ({sys.argv[3]} threads) rust/faiss per round: {', '.join(f'{b / a:.2f}' for a, b in knn)}; median {r:.2f} (target <= 0.8)")
+if knn32:
+    r = statistics.median(rust / faiss for faiss, rust in knn32)
+    print(f"kNN, f32 AVX-512 kernel forced, rust/faiss per round: {', '.join(f'{b / a:.2f}' for a, b in knn32)}; median {r:.2f}")
 if sc:
     s = statistics.median(numpy / rust for numpy, rust in sc)
     rs = statistics.median(2000 / rust for _, rust in sc)

@@ -1,7 +1,10 @@
 //! Retrieval benchmarks (numbers in BENCHMARKS.md, peers in `benches/peers/`):
 //!
 //! - `knn/6000x6000x256_k25`: index 6 000 random 256-d map descriptors and find the 25
-//!   nearest of 6 000 queries (the faiss `IndexFlatL2` add + search peer);
+//!   nearest of 6 000 queries (the faiss `IndexFlatL2` add + search peer), with the
+//!   kernel `KnnKernel::Auto` picks on this CPU; `knn/6000x6000x256_k25_f32` the same with
+//!   the f32 AVX-512 kernel forced (`KnnKernel::Avx512`), the code before the bf16 kernels,
+//!   measured in the same run;
 //! - `scancontext/2000x2000`: prepare 2 000 map scans (40 × 120) and rank 2 000 queries by
 //!   ring key + ScanContext re-ranking of 50 candidates (the NumPy peer).
 //!
@@ -12,7 +15,8 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use radarloc_retrieval::{
-    DescriptorIndex, Descriptors, PolarGrid, ScanContextConfig, ScanContextIndex, RINGS, SECTORS,
+    DescriptorIndex, Descriptors, KnnConfig, KnnKernel, PolarGrid, ScanContextConfig,
+    ScanContextIndex, RINGS, SECTORS,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -71,6 +75,17 @@ fn knn(c: &mut Criterion) {
     group.bench_function("6000x6000x256_k25", |b| {
         b.iter(|| {
             let index = DescriptorIndex::new(map.clone()).expect("index");
+            index.search(&queries, k).expect("search")
+        })
+    });
+    let f32_kernel = KnnConfig {
+        kernel: KnnKernel::Avx512,
+        ..KnnConfig::default()
+    };
+    group.bench_function("6000x6000x256_k25_f32", |b| {
+        b.iter(|| {
+            let index =
+                DescriptorIndex::with_config(map.clone(), f32_kernel.clone()).expect("index");
             index.search(&queries, k).expect("search")
         })
     });

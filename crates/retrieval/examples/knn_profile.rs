@@ -47,9 +47,12 @@ fn main() -> anyhow::Result<()> {
     let kernels: Vec<KnnKernel> = match std::env::args().nth(4).as_deref() {
         None | Some("auto") => vec![KnnKernel::Auto],
         Some("avx512") => vec![KnnKernel::Avx512],
+        Some("bf16") => vec![KnnKernel::Bf16],
         Some("portable") => vec![KnnKernel::Portable],
         Some("ab") => vec![KnnKernel::Avx512, KnnKernel::Auto],
-        Some(other) => anyhow::bail!("unknown kernel {other:?} (auto | avx512 | portable | ab)"),
+        Some(other) => {
+            anyhow::bail!("unknown kernel {other:?} (auto | avx512 | bf16 | portable | ab)")
+        }
     };
     let (n, dim, k) = (6000, 256, 25);
     let map = Descriptors::new("map", normal(n, dim, 0), dim)?;

@@ -6,8 +6,9 @@
 //! `Σ (q_i − m_i)²` accumulated in f64 — the very function [`brute_force_knn`] uses. Three
 //! candidate searches exist ([`KnnKernel`]), picked at run time: on CPUs with AMX-BF16
 //! (and the OS's permission, Linux) bf16 tile dot products fused with the threshold test
-//! (`knn/amx.rs`); on CPUs with AVX-512F a register-tiled f32 micro-kernel fused with the
-//! threshold test (`knn/fused.rs`); neither writes the distance matrix. Elsewhere, or when
+//! (`knn/amx.rs`); on AMD CPUs with AVX512_BF16 and no AMX, `VDPBF16PS` register tiles
+//! fused with it (`knn/dpbf16.rs`); on other CPUs with AVX-512F a register-tiled f32
+//! micro-kernel fused with it (`knn/fused.rs`); none writes the distance matrix. Elsewhere, or when
 //! asked, the portable path: one GEMM per block (the `gemm` crate) into a distance block
 //! that is then scanned. A rigorous bound on the rounding error of the approximate values
 //! (f32: valid for any summation order, so for both f32 searches; bf16: its own, wider
@@ -30,6 +31,8 @@ use crate::error::{Result, RetrievalError};
 
 #[cfg(target_arch = "x86_64")]
 mod amx;
+#[cfg(target_arch = "x86_64")]
+mod dpbf16;
 #[cfg(target_arch = "x86_64")]
 mod fused;
 
@@ -156,9 +159,14 @@ pub struct KnnConfig {
 pub enum KnnKernel {
     /// The AMX kernel (`knn/amx.rs`: split-bf16 tile dot products with a proven error
     /// bound) when the CPU has AMX-TILE, AMX-BF16 and AVX-512F and the OS grants the tile
-    /// state (Linux), else as [`KnnKernel::Avx512`].
+    /// state (Linux); else the AVX512-BF16 kernel on AMD CPUs with AVX512_BF16 (where
+    /// `VDPBF16PS` runs at the FMA's instruction rate); else as [`KnnKernel::Avx512`].
     #[default]
     Auto,
+    /// The AVX512-BF16 kernel (`knn/dpbf16.rs`: `VDPBF16PS` dot products of bf16-rounded
+    /// values with the AMX kernel's error bound) when the CPU has AVX-512F and
+    /// AVX512_BF16, whatever its vendor, else as [`KnnKernel::Avx512`].
+    Bf16,
     /// The fused AVX-512 kernel when the CPU has AVX-512F (detected at run time), else the
     /// portable path.
     Avx512,
@@ -256,6 +264,9 @@ enum MapLayout {
     /// AMX path: split-bf16 B tiles for the kernel of [`amx`].
     #[cfg(target_arch = "x86_64")]
     Amx(amx::AmxMap),
+    /// AVX512-BF16 path: 32-row panels of bf16 pairs for the kernel of [`dpbf16`].
+    #[cfg(target_arch = "x86_64")]
+    Bf16(dpbf16::Bf16Map),
 }
 
 impl DescriptorIndex {
@@ -289,6 +300,19 @@ impl DescriptorIndex {
                 squared_norms,
                 max_norm,
                 layout: MapLayout::Amx(packed),
+                config,
+            });
+        }
+        #[cfg(target_arch = "x86_64")]
+        if (config.kernel == KnnKernel::Auto && dpbf16::preferred())
+            || (config.kernel == KnnKernel::Bf16 && dpbf16::available())
+        {
+            let packed = dpbf16::Bf16Map::new(map.as_slice(), dim, &squared_norms);
+            return Ok(Self {
+                map,
+                squared_norms,
+                max_norm,
+                layout: MapLayout::Bf16(packed),
                 config,
             });
         }
@@ -344,6 +368,8 @@ impl DescriptorIndex {
             MapLayout::Packed(_) => self.config.query_block.next_multiple_of(fused::MR),
             #[cfg(target_arch = "x86_64")]
             MapLayout::Amx(_) => self.config.query_block.next_multiple_of(amx::MR),
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Bf16(_) => self.config.query_block.next_multiple_of(dpbf16::MR),
         };
 
         let per_block: Vec<(Vec<usize>, Vec<f32>)> = queries
@@ -365,16 +391,27 @@ impl DescriptorIndex {
         })
     }
 
-    /// The AMX kernel's error bound for `query` (see `amx::value_error_bound`).
+    /// The bf16 kernels' error bound for `query` against a map whose rows' rounding norms
+    /// are bounded by `map_rounding` (see `amx::value_error_bound`).
     #[cfg(target_arch = "x86_64")]
-    fn amx_bound_for(&self, query: &[f32], packed: &amx::AmxMap) -> f64 {
+    fn bf16_bound_for(&self, query: &[f32], map_rounding: amx::RoundingNorms) -> f64 {
         amx::value_error_bound(
             query.len(),
             sum_of_squares::<f64>(query).sqrt(),
             amx::RoundingNorms::of(query),
             self.max_norm,
-            packed.rounding(),
+            map_rounding,
         )
+    }
+
+    /// The rounding norms of the map's bf16 values, for the kernels that use them.
+    #[cfg(target_arch = "x86_64")]
+    fn bf16_rounding(&self) -> Option<amx::RoundingNorms> {
+        match &self.layout {
+            MapLayout::Amx(packed) => Some(packed.rounding()),
+            MapLayout::Bf16(packed) => Some(packed.rounding()),
+            _ => None,
+        }
     }
 
     fn search_block(
@@ -386,15 +423,19 @@ impl DescriptorIndex {
     ) -> (Vec<usize>, Vec<f32>) {
         let nq = block.len() / dim;
         let q_norms: Vec<f32> = block.chunks_exact(dim).map(sum_of_squares::<f32>).collect();
-        let mut tops: Vec<TopCandidates> = match &self.layout {
+        #[cfg(target_arch = "x86_64")]
+        let bf16_rounding = self.bf16_rounding();
+        #[cfg(not(target_arch = "x86_64"))]
+        let bf16_rounding: Option<()> = None;
+        let mut tops: Vec<TopCandidates> = match bf16_rounding {
             // The bf16 values' bound is wide: keep every row that may still be in the top
             // k (within twice the bound of the running k-th value), so that no query ever
             // needs the exact scan.
             #[cfg(target_arch = "x86_64")]
-            MapLayout::Amx(packed) => block
+            Some(rounding) => block
                 .chunks_exact(dim)
                 .map(|q| {
-                    let bound = self.amx_bound_for(q, packed);
+                    let bound = self.bf16_bound_for(q, rounding);
                     TopCandidates::within_reach(k, 2.0 * bound)
                 })
                 .collect(),
@@ -433,6 +474,14 @@ impl DescriptorIndex {
                 // (checked when the index was built). Its values leave out ‖q‖² too.
                 unsafe { amx::scan(&groups, packed, panels, &mut tops) };
             }
+            #[cfg(target_arch = "x86_64")]
+            MapLayout::Bf16(packed) => {
+                let groups = dpbf16::pack_queries(block, dim);
+                let panels = mb.div_ceil(dpbf16::NR).min(packed.panels());
+                // SAFETY: the layout is only `Bf16` when `dpbf16::available()` returned
+                // true (checked when the index was built). Its values leave out ‖q‖² too.
+                unsafe { dpbf16::scan(&groups, packed, panels, &mut tops) };
+            }
         }
 
         // Per query: the candidates that may be in the true top k (or an exact scan when
@@ -452,10 +501,10 @@ impl DescriptorIndex {
                                                 // only differences of values are used below, so the same bound holds.
             let q_norm = f64::from(q_norms[qi]).sqrt();
             let unit = f64::from(f32::EPSILON) / 2.0;
-            let bound = match &self.layout {
-                // The split-bf16 values have their own bound (see `amx::value_error_bound`).
+            let bound = match bf16_rounding {
+                // The bf16 values have their own bound (see `amx::value_error_bound`).
                 #[cfg(target_arch = "x86_64")]
-                MapLayout::Amx(packed) => self.amx_bound_for(query, packed),
+                Some(rounding) => self.bf16_bound_for(query, rounding),
                 _ => 2.0 * (dim as f64 + 4.0) * unit * (q_norm + self.max_norm).powi(2),
             };
             // Any true top-k neighbour has approx <= kth + 2 * bound.
@@ -958,11 +1007,13 @@ mod tests {
         assert_eq!(slow.indices(0)[0], 0);
     }
 
-    /// Indexes `map` with `config` under every kernel (`Auto`, `Avx512`, `Portable`);
-    /// checks that each runs the code path it should on this CPU: `Auto` the AMX kernel
-    /// where AMX is usable, `Avx512` the fused kernel where the CPU has AVX-512F, so every
-    /// search that can run here is compared with the brute-force scan.
-    fn both_kernels(map: &Descriptors, config: &KnnConfig) -> [DescriptorIndex; 3] {
+    /// Indexes `map` with `config` under every kernel (`Auto`, `Bf16`, `Avx512`,
+    /// `Portable`); checks that each runs the code path it should on this CPU: `Auto` the
+    /// AMX kernel where AMX is usable, else the AVX512-BF16 kernel where it is preferred,
+    /// else the fused f32 kernel; `Bf16` the AVX512-BF16 kernel where the CPU has
+    /// AVX512_BF16; `Avx512` the fused kernel where the CPU has AVX-512F. So every search
+    /// that can run here is compared with the brute-force scan.
+    fn both_kernels(map: &Descriptors, config: &KnnConfig) -> [DescriptorIndex; 4] {
         let with = |kernel| {
             let config = KnnConfig {
                 kernel,
@@ -970,8 +1021,9 @@ mod tests {
             };
             DescriptorIndex::with_config(map.clone(), config).unwrap()
         };
-        let (auto, avx512, portable) = (
+        let (auto, bf16, avx512, portable) = (
             with(KnnKernel::Auto),
+            with(KnnKernel::Bf16),
             with(KnnKernel::Avx512),
             with(KnnKernel::Portable),
         );
@@ -980,15 +1032,22 @@ mod tests {
             let has_avx512 = std::arch::is_x86_feature_detected!("avx512f");
             if amx::available() {
                 assert!(matches!(auto.layout, MapLayout::Amx(_)));
+            } else if dpbf16::preferred() {
+                assert!(matches!(auto.layout, MapLayout::Bf16(_)));
             } else if has_avx512 {
                 assert!(matches!(auto.layout, MapLayout::Packed(_)));
+            }
+            if dpbf16::available() {
+                assert!(matches!(bf16.layout, MapLayout::Bf16(_)));
+            } else if has_avx512 {
+                assert!(matches!(bf16.layout, MapLayout::Packed(_)));
             }
             if has_avx512 {
                 assert!(matches!(avx512.layout, MapLayout::Packed(_)));
             }
         }
         assert!(matches!(portable.layout, MapLayout::Transposed(_)));
-        [auto, avx512, portable]
+        [auto, bf16, avx512, portable]
     }
 
     /// The AMX kernel's values (`‖m‖² − 2 q·m` from split-bf16 tiles) against the same
@@ -1002,6 +1061,40 @@ mod tests {
             eprintln!("AMX not usable on this machine: AMX value test skipped");
             return;
         }
+        bf16_values_stay_within_their_error_bound(|map_rows, dim, norms, queries, tops| {
+            let packed = amx::AmxMap::new(map_rows, dim, norms);
+            let groups = amx::pack_queries(queries, dim);
+            // SAFETY: `amx::available()` returned true above.
+            unsafe { amx::scan(&groups, &packed, 2, tops) };
+            packed.rounding()
+        });
+    }
+
+    /// The same check for the AVX512-BF16 kernel's values (`VDPBF16PS`), whose bound is
+    /// the AMX kernel's. Skipped (with a note) where the CPU lacks AVX512_BF16.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn dpbf16_values_stay_within_their_error_bound() {
+        if !dpbf16::available() {
+            eprintln!("no AVX512_BF16 on this machine: AVX512-BF16 value test skipped");
+            return;
+        }
+        bf16_values_stay_within_their_error_bound(|map_rows, dim, norms, queries, tops| {
+            let packed = dpbf16::Bf16Map::new(map_rows, dim, norms);
+            let groups = dpbf16::pack_queries(queries, dim);
+            // SAFETY: `dpbf16::available()` returned true above.
+            unsafe { dpbf16::scan(&groups, &packed, 2, tops) };
+            packed.rounding()
+        });
+    }
+
+    /// Runs a bf16 kernel (`scan(map rows, dim, map norms, queries, tops)`, returning the
+    /// map's rounding norms) over every map row and checks each value against
+    /// `amx::value_error_bound`.
+    #[cfg(target_arch = "x86_64")]
+    fn bf16_values_stay_within_their_error_bound(
+        scan: impl Fn(&[f32], usize, &[f32], &[f32], &mut [TopCandidates]) -> amx::RoundingNorms,
+    ) {
         let mut rng = ChaCha8Rng::seed_from_u64(77);
         for &(n, dim, nq) in &[(70, 19, 33), (64, 256, 40), (5, 1, 3), (100, 47, 17)] {
             let spread = |rng: &mut ChaCha8Rng| -> f32 {
@@ -1021,12 +1114,9 @@ mod tests {
                 .chunks_exact(dim)
                 .map(|r| sum_of_squares::<f64>(r).sqrt())
                 .fold(0.0, f64::max);
-            let packed = amx::AmxMap::new(map.as_slice(), dim, &norms);
-            let groups = amx::pack_queries(&query_rows, dim);
             // Capacity = map size: the threshold stays +∞ and every row is offered.
             let mut tops: Vec<TopCandidates> = (0..nq).map(|_| TopCandidates::new(n)).collect();
-            // SAFETY: `amx::available()` returned true above.
-            unsafe { amx::scan(&groups, &packed, 2, &mut tops) };
+            let rounding = scan(map.as_slice(), dim, &norms, &query_rows, &mut tops);
             for (qi, top) in tops.into_iter().enumerate() {
                 let q = &query_rows[qi * dim..(qi + 1) * dim];
                 let bound = amx::value_error_bound(
@@ -1034,7 +1124,7 @@ mod tests {
                     sum_of_squares::<f64>(q).sqrt(),
                     amx::RoundingNorms::of(q),
                     max_norm,
-                    packed.rounding(),
+                    rounding,
                 );
                 let values = top.into_sorted();
                 assert_eq!(values.len(), n);

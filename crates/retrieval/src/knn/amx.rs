@@ -108,7 +108,7 @@ fn request_tile_permission() -> bool {
 /// bf16 bits of `x` rounded to nearest even (finite `x` whose magnitude is far below
 /// `f32::MAX`, as validated descriptors are).
 #[inline]
-fn bf16_round(x: f32) -> u16 {
+pub(super) fn bf16_round(x: f32) -> u16 {
     let bits = x.to_bits();
     ((bits + 0x7fff + ((bits >> 16) & 1)) >> 16) as u16
 }
