@@ -5,7 +5,12 @@
 //!
 //! Criterion measures every case; a summary then times them again in interleaved rounds and
 //! prints medians, GFLOP/s from our kernel-map pair counts, and the ratio to spconv's figures
-//! read from `../shared/peers/spconv-cpu.md` (ratio < 1 = faster than spconv).
+//! (ratio < 1 = faster than spconv). With `SPARSE_BENCH_SPCONV_PYTHON=<python of a venv with
+//! spconv 2.3.8>` the benchmark runs spconv's script (`../shared/peers/scripts/bench_spconv.py`,
+//! same data, same thread count) just before and just after its own rounds and divides by the
+//! mean of the two runs (both printed, with the CPU model and the load average): a same-run
+//! ratio. Without it the ratios are against the figures stored in
+//! `../shared/peers/spconv-cpu.md`, measured on another host, and the summary says so.
 //! `SPARSE_BENCH_SUMMARY_ONLY=1` skips criterion; `SPARSE_BENCH_ROUNDS` sets the rounds;
 //! `SPARSE_BENCH_CHAIN=1` adds the training trunk with conv and batch norm as separate
 //! autograd nodes (the fused node's baseline); `SPARSE_BENCH_FILTER=<substring>` keeps the matching cases; `SPARSE_BENCH_MIN=1` prints the
@@ -118,6 +123,78 @@ fn spconv_one_thread(md: &str, out: &mut HashMap<String, f64>) {
         out.insert("1 trunk train 1t".into(), *t1);
         out.insert("8 trunk train 1t".into(), *t8);
     }
+}
+
+/// Runs spconv's benchmark script with `python` at `threads` threads (no waiting for a quiet
+/// machine: the load is the same one ours runs under) and returns its figures (ms) under the
+/// keys of [`spconv_figures`]; with one thread also under the `… 1t` keys.
+fn spconv_same_run(python: &str, threads: usize) -> Result<HashMap<String, f64>> {
+    let out = std::env::temp_dir().join(format!("sparse-bench-spconv-{}.json", std::process::id()));
+    let status = std::process::Command::new(python)
+        .arg(peers_dir().join("scripts/bench_spconv.py"))
+        .arg("--coords")
+        .arg(peers_dir().join("data/coords_b8.npy"))
+        .arg("--out")
+        .arg(&out)
+        .args(["--threads", &threads.to_string()])
+        .args(["--quiet-thresh", "1.0", "--tries", "1", "--max-wait", "0"])
+        .stdout(std::process::Stdio::null())
+        .status()
+        .with_context(|| format!("running {python} bench_spconv.py"))?;
+    anyhow::ensure!(status.success(), "bench_spconv.py failed: {status}");
+    let text = std::fs::read_to_string(&out)?;
+    std::fs::remove_file(&out).ok();
+    let json: serde_json::Value = serde_json::from_str(&text)?;
+    let mut figures = HashMap::new();
+    let runs = json["runs"]
+        .as_object()
+        .context("no `runs` in spconv's results")?;
+    for (b, run) in runs {
+        let ms = |op: &str, what: &str| run[op][what]["median_s"].as_f64().map(|s| s * 1e3);
+        for (op, key) in [("subm_k3_32_32", "subm"), ("conv_k2s2_32_64", "s2")] {
+            for (what, k) in [
+                ("map_build", "map"),
+                ("fwd_cached_map", "fwd"),
+                ("fwd_bwd_cached_map", "fb"),
+            ] {
+                if let Some(v) = ms(op, what) {
+                    figures.insert(format!("{b} {key} {k}"), v);
+                }
+            }
+        }
+        for (what, k) in [("fwd_eval", "inf"), ("fwd_bwd_train", "train")] {
+            if let Some(v) = ms("trunk", what) {
+                figures.insert(format!("{b} trunk {k}"), v);
+            }
+        }
+    }
+    if threads == 1 {
+        let one: Vec<(String, f64)> = figures
+            .iter()
+            .filter(|(k, _)| k.contains("trunk"))
+            .map(|(k, v)| (format!("{k} 1t"), *v))
+            .collect();
+        figures.extend(one);
+    }
+    Ok(figures)
+}
+
+/// `Model name` of `lscpu`-style `/proc/cpuinfo`, and the 1-minute load average.
+fn cpu_and_load() -> (String, String) {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let load = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_string))
+        .unwrap_or_else(|| "?".into());
+    (cpu, load)
 }
 
 /// CPU time of all threads of this process (ns), from `/proc/self/task/*/schedstat`: with
@@ -405,6 +482,14 @@ fn main() -> Result<()> {
         }
         g.finish();
     }
+    let threads = rayon::current_num_threads();
+    let spconv_python = std::env::var("SPARSE_BENCH_SPCONV_PYTHON").ok();
+    let mut same_run: Vec<HashMap<String, f64>> = Vec::new();
+    if let Some(py) = &spconv_python {
+        let (cpu, load) = cpu_and_load();
+        eprintln!("spconv (same run, before ours): {cpu}, load average {load}");
+        same_run.push(spconv_same_run(py, threads)?);
+    }
     let rounds: usize = std::env::var("SPARSE_BENCH_ROUNDS")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -460,8 +545,29 @@ fn main() -> Result<()> {
             }
         }
     }
-    let spconv = spconv_figures()?;
-    let threads = rayon::current_num_threads();
+    let (cpu_model, load_after) = cpu_and_load();
+    if let Some(py) = &spconv_python {
+        eprintln!("spconv (same run, after ours): {cpu_model}, load average {load_after}");
+        same_run.push(spconv_same_run(py, threads)?);
+    }
+    // Same run: the mean of spconv's two runs (each printed beside it); else stored figures.
+    let spconv: HashMap<String, f64> = if same_run.is_empty() {
+        spconv_figures()?
+    } else {
+        same_run[0]
+            .iter()
+            .filter_map(|(k, a)| same_run[1].get(k).map(|b| (k.clone(), (a + b) / 2.0)))
+            .collect()
+    };
+    let spread = |key: &str| -> String {
+        match same_run.as_slice() {
+            [a, b] => match (a.get(key), b.get(key)) {
+                (Some(a), Some(b)) => format!(" ({a:.2} / {b:.2})"),
+                _ => String::new(),
+            },
+            _ => String::new(),
+        }
+    };
     let use_min = std::env::var_os("SPARSE_BENCH_MIN").is_some();
     let stat_name = format!(
         "{}{}",
@@ -479,11 +585,26 @@ fn main() -> Result<()> {
     } else {
         format!("interleaved rounds, {warm} untimed runs before each timed run")
     };
+    let against = if same_run.is_empty() {
+        "ratio = ours / spconv 2.3.8 CPU figures STORED FROM ANOTHER HOST (../shared/peers/spconv-cpu.md: \
+         2 threads; trunk also 1 thread), not measured in this run"
+            .to_string()
+    } else {
+        format!(
+            "ratio = ours / spconv 2.3.8 CPU measured in this run at {threads} thread(s) (mean of its runs \
+             before / after ours, shown in brackets)"
+        )
+    };
     println!(
-        "\nsummary: {stat_name} of {rounds} {order}, {threads} rayon thread(s), CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; \
-         ratio = ours / spconv 2.3.8 CPU (../shared/peers/spconv-cpu.md: 2 threads; trunk also 1 thread)"
+        "\nsummary: {cpu_model}, load average {load_after}; {stat_name} of {rounds} {order}, {threads} rayon thread(s), \
+         CANDLE_NUM_THREADS={candle_threads}, {malloc}; wall = elapsed, cpu = CPU time of all threads; {against}"
     );
-    println!("| case | ours wall | ours cpu | GFLOP/s (wall) | spconv 2 thr | ratio (wall) | spconv 1 thr | ratio (cpu vs 1 thr) | page faults |");
+    let (col, col1) = if same_run.is_empty() {
+        ("spconv 2 thr (stored)", "spconv 1 thr (stored)")
+    } else {
+        ("spconv this run", "spconv this run, 1 thr")
+    };
+    println!("| case | ours wall | ours cpu | GFLOP/s (wall) | {col} | ratio (wall) | {col1} | ratio (cpu vs 1 thr) | page faults |");
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (((case, t), c), pf) in cases.iter().zip(times).zip(cpu).zip(faults) {
         let stat = |v: Vec<f64>| {
@@ -500,7 +621,10 @@ fn main() -> Result<()> {
             "–".into()
         };
         let cell = |key: &str, ours: f64| match spconv.get(key) {
-            Some(s) => (format!("{s} ms"), format!("{:.2}", ours / s)),
+            Some(s) => (
+                format!("{s:.2} ms{}", spread(key)),
+                format!("{:.2}", ours / s),
+            ),
             None => ("–".into(), "–".into()),
         };
         let (sp, ratio) = cell(&case.key, m);
