@@ -27,6 +27,21 @@ pub enum ConvKernels {
     Stock,
 }
 
+/// Arithmetic of the fused inference path's convolutions (`RadarLoc::forward_t(x, false)`
+/// with the custom kernels on CPU; training always runs in f32).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InferencePrecision {
+    /// f32 throughout.
+    #[default]
+    F32,
+    /// The direct-kernel convolutions (conv0, blocks 1–3, lateral 3 at batch 16) multiply
+    /// bf16-rounded activations and weights with f32 accumulation (`VDPBF16PS`) where the
+    /// CPU has AVX512_BF16; everything else, and every CPU without it, stays f32.
+    /// Descriptors then differ from f32 by the bf16 rounding (relative ≈ 2⁻⁸ per product).
+    Bf16,
+}
+
 /// RadarLoc network configuration; defaults are the published model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -55,6 +70,8 @@ pub struct RadarLocConfig {
     pub bn_momentum: f64,
     /// Convolution implementation.
     pub kernels: ConvKernels,
+    /// Arithmetic of the inference path's convolutions (opt-in bf16).
+    pub inference_precision: InferencePrecision,
 }
 
 impl Default for RadarLocConfig {
@@ -72,6 +89,7 @@ impl Default for RadarLocConfig {
             bn_eps: 1e-5,
             bn_momentum: 0.1,
             kernels: ConvKernels::Custom,
+            inference_precision: InferencePrecision::F32,
         }
     }
 }

@@ -30,7 +30,7 @@ pub mod stock;
 pub mod vgg;
 pub mod weights;
 
-pub use config::{ConvKernels, RadarLocConfig, RadarLocVariant};
+pub use config::{ConvKernels, InferencePrecision, RadarLocConfig, RadarLocVariant};
 pub use error::{RadarNetError, Result};
 pub use model::{is_buffer, BasicBlock, BatchNorm2d, CylConv2d, Eca, Gem, RadarLoc, Stages};
 pub use netvlad::NetVlad;

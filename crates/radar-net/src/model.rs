@@ -3,7 +3,7 @@
 //! Parameter names are the published PyTorch state-dict keys (`fe_net.conv0.1.weight`,
 //! `fe_net.blocks.1.0.bn1.running_mean`, ..., `pooling.p`).
 
-use crate::config::{ConvKernels, RadarLocConfig, RadarLocVariant};
+use crate::config::{ConvKernels, InferencePrecision, RadarLocConfig, RadarLocVariant};
 use crate::kernels::{CylConvGeom, TConvGeom};
 use crate::{kernels, stock, RadarNetError, Result};
 use candle_core::{DType, Module, ModuleT, Tensor, Var};
@@ -95,9 +95,14 @@ impl CylConv2d {
         x: &[T],
         out: &mut [T],
         epi: &kernels::Epilogue<'_, T>,
+        precision: InferencePrecision,
     ) -> candle_core::Result<()> {
         let (ws, wl) = self.weight.storage_and_layout();
-        T::conv_fwd_into(g, x, cpu_slice::<T>(&ws, wl)?, out, epi);
+        let w = cpu_slice::<T>(&ws, wl)?;
+        match precision {
+            InferencePrecision::F32 => T::conv_fwd_into(g, x, w, out, epi),
+            InferencePrecision::Bf16 => T::conv_fwd_into_bf16(g, x, w, out, epi),
+        }
         Ok(())
     }
 }
@@ -694,6 +699,7 @@ impl RadarLoc {
 
     fn infer<T: kernels::Elem>(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         use kernels::{Epilogue, Scratch};
+        let precision = self.cfg.inference_precision;
         let x = x.contiguous()?;
         let (xs, xl) = x.storage_and_layout();
         let xv = cpu_slice::<T>(&xs, xl)?;
@@ -709,7 +715,7 @@ impl RadarLoc {
             residual: None,
             relu: true,
         };
-        self.conv0.infer_into(&g0, xv, &mut cur, &epi0)?;
+        self.conv0.infer_into(&g0, xv, &mut cur, &epi0, precision)?;
         drop(xs);
         let mut cdims = [b, g0.co, g0.ho, g0.wo];
         // level 3 = the output of the third block = the input of the fourth
@@ -730,21 +736,22 @@ impl RadarLoc {
                 residual: None,
                 relu: false,
             };
-            blk.ds_conv.infer_into(&gd, &cur, &mut dsb, &epi)?;
+            blk.ds_conv
+                .infer_into(&gd, &cur, &mut dsb, &epi, precision)?;
             let mut t1 = Scratch::take(n);
             let epi = Epilogue {
                 affine: Some((&a1[..], &s1[..])),
                 residual: None,
                 relu: true,
             };
-            blk.conv1.infer_into(&g1, &cur, &mut t1, &epi)?;
+            blk.conv1.infer_into(&g1, &cur, &mut t1, &epi, precision)?;
             let input = std::mem::replace(&mut cur, Scratch::take(n));
             let epi = Epilogue {
                 affine: Some((&a2[..], &s2[..])),
                 residual: Some(&dsb[..]),
                 relu: true,
             };
-            blk.conv2.infer_into(&g2, &t1, &mut cur, &epi)?;
+            blk.conv2.infer_into(&g2, &t1, &mut cur, &epi, precision)?;
             drop((t1, dsb));
             if i == last {
                 level3 = Some((input, cdims));
@@ -758,7 +765,7 @@ impl RadarLoc {
         let g4 = self.lateral4.geom(&cdims)?;
         let mut z4 = Scratch::take(g4.b * g4.co * g4.npix());
         self.lateral4
-            .infer_into(&g4, &cur, &mut z4, &Epilogue::none())?;
+            .infer_into(&g4, &cur, &mut z4, &Epilogue::none(), precision)?;
         drop(cur);
         let tg = TConvGeom::new(&[b, g4.co, g4.ho, g4.wo], self.tconv_weight.dims())?;
         let (uh, uw) = (g4.ho * tg.s, g4.wo * tg.s);
@@ -784,7 +791,8 @@ impl RadarLoc {
             residual: Some(&up[..]),
             relu: false,
         };
-        self.lateral3.infer_into(&g3, &l3, &mut fpn, &epi)?;
+        self.lateral3
+            .infer_into(&g3, &l3, &mut fpn, &epi, precision)?;
         drop((l3, up));
         // GeM
         let p = self

@@ -454,6 +454,18 @@ pub(crate) trait Elem: Pooled {
         out: &mut [Self],
         epi: &Epilogue<'_, Self>,
     );
+    /// As [`Elem::conv_fwd_into`] with bf16 inputs and weights where the direct kernel
+    /// would run and the CPU has AVX512_BF16 (f32 accumulation; opt-in inference only);
+    /// elsewhere, and for f64, exactly [`Elem::conv_fwd_into`].
+    fn conv_fwd_into_bf16(
+        g: &CylConvGeom,
+        x: &[Self],
+        w: &[Self],
+        out: &mut [Self],
+        epi: &Epilogue<'_, Self>,
+    ) {
+        Self::conv_fwd_into(g, x, w, out, epi)
+    }
     /// `Σ max(v, eps)^p` over a plane, in f64.
     fn pow_sum(plane: &[Self], p: f64, eps: f64) -> f64;
     /// Backward-weight ([`ConvAlgo::Auto`]'s choice of kernel).
@@ -494,6 +506,22 @@ impl Elem for f32 {
             direct::fwd_into(g, x, w, out, epi)
         } else {
             fwd_into(g, x, w, out, epi)
+        }
+    }
+    fn conv_fwd_into_bf16(
+        g: &CylConvGeom,
+        x: &[f32],
+        w: &[f32],
+        out: &mut [f32],
+        epi: &Epilogue<'_, f32>,
+    ) {
+        if !is_strided_pointwise(g)
+            && ConvAlgo::Auto.direct(g, DIRECT_FWD_MIN_PIXELS)
+            && direct::bf16_available()
+        {
+            direct::fwd_into_bf16(g, x, w, out, epi)
+        } else {
+            Self::conv_fwd_into(g, x, w, out, epi)
         }
     }
     fn conv_bwd_input_into(g: &CylConvGeom, dout: &[f32], w: &[f32], dx: &mut [f32], acc: bool) {
