@@ -1,12 +1,19 @@
 //! Runs batch-16 RadarLoc training steps (train-mode forward + loss + backward) or eval
 //! forwards and prints the wall time of each and the process's peak resident memory.
+//! `vgg-train` / `vgg-eval` do the same for the VGG-16/NetVLAD baseline in the shape of the
+//! synthetic default (`configs/vgg16-netvlad-synthetic.toml`: channels 32 … 256, 1 × 64 × 192
+//! input), the shape of `benches/torch_vgg_reference.py`.
 //!
-//! `cargo run --release -p radarloc-radar-net --example train_step -- [train|eval] [steps] [batch] [custom|stock]`
+//! `cargo run --release -p radarloc-radar-net --example train_step -- [train|eval|vgg-train|vgg-eval] [steps] [batch] [custom|stock] [f32|bf16]`
+//! (`bf16`: RadarLoc's opt-in bf16 inference, `InferencePrecision::Bf16`; its result line ends in `_bf16`).
 
 use anyhow::{Context, Result};
+use candle_core::ModuleT;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use radarloc_radar_net::{ConvKernels, RadarLoc, RadarLocConfig};
+use radarloc_radar_net::{
+    ConvKernels, InferencePrecision, RadarLoc, RadarLocConfig, Vgg16NetVlad, Vgg16NetVladConfig,
+};
 use std::time::Instant;
 
 fn pair_loss(d: &Tensor) -> Result<Tensor> {
@@ -63,23 +70,45 @@ fn main() -> Result<()> {
         Some("stock") => ConvKernels::Stock,
         _ => ConvKernels::Custom,
     };
+    let inference_precision = match args.get(5).map(String::as_str) {
+        Some("bf16") => InferencePrecision::Bf16,
+        _ => InferencePrecision::F32,
+    };
+    let suffix = match inference_precision {
+        InferencePrecision::Bf16 => "_bf16",
+        InferencePrecision::F32 => "",
+    };
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let net = RadarLoc::new(
-        &RadarLocConfig {
+    let (net, x): (Box<dyn ModuleT>, Tensor) = if mode.starts_with("vgg-") {
+        let cfg = Vgg16NetVladConfig {
+            channels: [32, 64, 128, 256, 256],
             kernels,
             ..Default::default()
-        },
-        vb,
-    )?;
-    let x = Tensor::randn(0f32, 1f32, (batch, 1, 128, 384), &Device::Cpu)?;
+        };
+        let net = Vgg16NetVlad::new(&cfg, vb)?;
+        let x = Tensor::randn(0f32, 1f32, (batch, 1, 64, 192), &Device::Cpu)?;
+        (Box::new(net), x)
+    } else {
+        let net = RadarLoc::new(
+            &RadarLocConfig {
+                kernels,
+                inference_precision,
+                ..Default::default()
+            },
+            vb,
+        )?;
+        let x = Tensor::randn(0f32, 1f32, (batch, 1, 128, 384), &Device::Cpu)?;
+        (Box::new(net), x)
+    };
+    let mode = mode.replace('-', "_");
     let base = peak_rss_mib()?;
     let mut times = Vec::new();
     let mut cpu = Vec::new();
     for _ in 0..steps {
         let t = Instant::now();
         let c = cpu_ms()?;
-        if mode == "eval" {
+        if mode.ends_with("eval") {
             std::hint::black_box(net.forward_t(&x, false)?);
         } else {
             let loss = pair_loss(&net.forward_t(&x, true)?)?;
@@ -99,7 +128,7 @@ fn main() -> Result<()> {
     let min = sorted.first().copied().unwrap_or(f64::NAN);
     let cpu_median = cpu.get(cpu.len() / 2).copied().unwrap_or(f64::NAN);
     println!(
-        "RESULT {mode}_b{batch}_{kernels:?} median {median:.1} ms min {min:.1} ms cpu {cpu_median:.1} ms threads {} (times {times:.1?})",
+        "RESULT {mode}_b{batch}_{kernels:?}{suffix} median {median:.1} ms min {min:.1} ms cpu {cpu_median:.1} ms threads {} (times {times:.1?})",
         rayon::current_num_threads()
     );
     println!(
