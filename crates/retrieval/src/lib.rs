@@ -9,6 +9,8 @@
 //!   dot-product kernels fused with the threshold test, chosen at run time, or GEMM +
 //!   threshold scan where neither exists, then an exact re-ranking with a proven error
 //!   bound), identical to [`brute_force_knn`] (ties: lower map index first).
+//! - [`ann`]: [`ApproximateIndex`] — an HNSW graph (crate `instant-distance`) for maps
+//!   larger than exact search serves well; candidates re-ranked by the exact distance.
 //! - [`geo`]: [`PositionIndex`] — map positions in a kiddo k-d tree.
 //! - [`recall`]: [`RecallEvaluator`] — the 20 m query filter and Recall@1..25 at 5 / 10 m.
 //! - [`rotation`]: seeded random query rotations for the rotation-invariance variant.
@@ -27,6 +29,7 @@
 //! # Ok::<(), radarloc_retrieval::RetrievalError>(())
 //! ```
 
+pub mod ann;
 pub mod error;
 pub mod geo;
 pub mod grid;
@@ -39,6 +42,7 @@ pub mod rotation;
 pub mod scancontext;
 pub mod trajectory;
 
+pub use ann::{AnnConfig, ApproximateIndex, Hit};
 pub use error::{Result, RetrievalError};
 pub use geo::{Position, PositionIndex};
 pub use grid::{PolarGrid, RINGS, SECTORS};
