@@ -6,8 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{PolarError, Result};
 use crate::image::PolarImage;
-use crate::png_io::{decode_gray8_png, read_gray8_png, Gray8};
-use crate::scan::{AzimuthMeta, PolarScan, ScanLayout, AZIMUTHS, METADATA_COLUMNS};
+use crate::png_io::{decode_gray8_png_checked, read_gray8_png_checked, Gray8};
+use crate::scan::{AzimuthMeta, PolarScan, ScanLayout, TimeUnit, AZIMUTHS, METADATA_COLUMNS};
+use crate::DOWNSAMPLED_SIZES;
 
 /// What to do with an Oxford-form scan that has 399 azimuths instead of 400 (a dropped
 /// packet, seen in RobotCar).
@@ -78,25 +79,93 @@ impl DecodeConfig {
 }
 
 /// Reads and decodes a scan file. With `layout = None` the layout is recognised from the
-/// image size ([`ScanLayout::detect`]).
+/// image size ([`ScanLayout::detect`]). The size in the PNG header is checked against the
+/// layouts before any pixel buffer is allocated.
 pub fn decode_scan_file(
     path: &Path,
     layout: Option<ScanLayout>,
     config: &DecodeConfig,
 ) -> Result<PolarScan> {
-    let gray = read_gray8_png(path)?;
+    config.validate()?;
+    let gray = read_gray8_png_checked(path, |w, h| layout_of_size(path, w, h, layout).map(|_| ()))?;
     scan_from_gray8(gray, path, layout, config)
 }
 
-/// Decodes a scan PNG held in memory; `path` is only used in messages.
+/// Decodes a scan PNG held in memory; `path` is only used in messages. As
+/// [`decode_scan_file`], the header's size is checked before anything is allocated.
 pub fn decode_scan_bytes(
     bytes: &[u8],
     path: &Path,
     layout: Option<ScanLayout>,
     config: &DecodeConfig,
 ) -> Result<PolarScan> {
-    let gray = decode_gray8_png(bytes, path)?;
+    config.validate()?;
+    let gray = decode_gray8_png_checked(bytes, path, |w, h| {
+        layout_of_size(path, w, h, layout).map(|_| ())
+    })?;
     scan_from_gray8(gray, path, layout, config)
+}
+
+/// What a polar image file holds: a raw scan of one of the [`ScanLayout`]s, or an image
+/// already downsampled to one of [`DOWNSAMPLED_SIZES`] (range × azimuth, no metadata).
+#[derive(Debug, Clone, PartialEq)]
+pub enum PolarFile {
+    /// A raw scan.
+    Scan(PolarScan),
+    /// A downsampled image (`polar_384_128/`, `polar_120_40/`).
+    Downsampled(PolarImage<u8>),
+}
+
+/// Reads a raw scan of any layout or a downsampled image, recognised from the size in the
+/// PNG header; every other size is an error before the pixels are allocated.
+pub fn decode_polar_file(path: &Path, config: &DecodeConfig) -> Result<PolarFile> {
+    config.validate()?;
+    let gray = read_gray8_png_checked(path, |w, h| polar_file_size_check(path, w, h))?;
+    polar_file_from_gray8(gray, path, config)
+}
+
+/// [`decode_polar_file`] on a PNG held in memory; `path` is only used in messages.
+pub fn decode_polar_bytes(bytes: &[u8], path: &Path, config: &DecodeConfig) -> Result<PolarFile> {
+    config.validate()?;
+    let gray = decode_gray8_png_checked(bytes, path, |w, h| polar_file_size_check(path, w, h))?;
+    polar_file_from_gray8(gray, path, config)
+}
+
+fn is_downsampled_size(width: usize, height: usize) -> bool {
+    DOWNSAMPLED_SIZES
+        .iter()
+        .any(|s| (s.width, s.height) == (width, height))
+}
+
+fn polar_file_size_check(path: &Path, width: usize, height: usize) -> Result<()> {
+    if is_downsampled_size(width, height) || ScanLayout::detect(width, height).is_some() {
+        return Ok(());
+    }
+    let downsampled: Vec<String> = DOWNSAMPLED_SIZES
+        .iter()
+        .map(|s| format!("{}×{}", s.width, s.height))
+        .collect();
+    Err(PolarError::UnexpectedSize {
+        path: path.to_path_buf(),
+        width,
+        height,
+        expected: format!(
+            "a raw scan, {}, or a downsampled image, {}",
+            expected_sizes_text(None),
+            downsampled.join(" or ")
+        ),
+    })
+}
+
+fn polar_file_from_gray8(gray: Gray8, path: &Path, config: &DecodeConfig) -> Result<PolarFile> {
+    if is_downsampled_size(gray.width, gray.height) {
+        return Ok(PolarFile::Downsampled(PolarImage::from_vec(
+            gray.height,
+            gray.width,
+            gray.pixels,
+        )?));
+    }
+    scan_from_gray8(gray, path, None, config).map(PolarFile::Scan)
 }
 
 /// Decodes a raw MulRan polar scan (`polar/<t_ns>.png`, 3360 × 400, no metadata).
@@ -137,8 +206,33 @@ fn expected_sizes_text(layout: Option<ScanLayout>) -> String {
     }
 }
 
+/// The layout an image of `width × height` has: the one its size says, which must be
+/// `layout` when one is requested.
+fn layout_of_size(
+    path: &Path,
+    width: usize,
+    height: usize,
+    layout: Option<ScanLayout>,
+) -> Result<ScanLayout> {
+    let size_error = || PolarError::UnexpectedSize {
+        path: path.to_path_buf(),
+        width,
+        height,
+        expected: expected_sizes_text(layout),
+    };
+    let detected = ScanLayout::detect(width, height).ok_or_else(size_error)?;
+    match layout {
+        Some(l) if l != detected => Err(size_error()),
+        _ => Ok(detected),
+    }
+}
+
 /// Turns a decoded grayscale image into a [`PolarScan`] of `layout` (or of the layout its
 /// size says when `layout` is `None`).
+///
+/// An Oxford-form scan's per-azimuth timestamps must be positive and strictly increasing
+/// ([`PolarError::BadAzimuthTimestamp`] otherwise: blank metadata columns, or data of
+/// another format).
 pub fn scan_from_gray8(
     gray: Gray8,
     path: &Path,
@@ -146,17 +240,7 @@ pub fn scan_from_gray8(
     config: &DecodeConfig,
 ) -> Result<PolarScan> {
     config.validate()?;
-    let size_error = || PolarError::UnexpectedSize {
-        path: path.to_path_buf(),
-        width: gray.width,
-        height: gray.height,
-        expected: expected_sizes_text(layout),
-    };
-    let detected = ScanLayout::detect(gray.width, gray.height).ok_or_else(size_error)?;
-    let layout = match layout {
-        Some(l) if l != detected => return Err(size_error()),
-        _ => detected,
-    };
+    let layout = layout_of_size(path, gray.width, gray.height, layout)?;
     let range_resolution_m = config.range_resolution_m(layout);
     if !layout.has_metadata() {
         let image = PolarImage::from_vec(gray.height, gray.width, gray.pixels)?;
@@ -226,6 +310,8 @@ fn oxford_form_to_scan(
         valid.push(if a < found { row[10] } else { 0 });
     }
 
+    check_azimuth_timestamps(&timestamps[..found.min(timestamps.len())], time_unit, path)?;
+
     let image = transpose_bins(&azimuth_rows, range_bins);
     Ok(PolarScan {
         image: PolarImage::from_vec(range_bins, AZIMUTHS, image)?,
@@ -239,6 +325,37 @@ fn oxford_form_to_scan(
         range_resolution_m,
         padded_azimuths,
     })
+}
+
+/// Every timestamp positive, each after the one before.
+fn check_azimuth_timestamps(timestamps: &[i64], unit: TimeUnit, path: &Path) -> Result<()> {
+    let unit = match unit {
+        TimeUnit::Nanoseconds => "ns",
+        TimeUnit::Microseconds => "µs",
+    };
+    let bad = |azimuth: usize, found: i64, reason: String| PolarError::BadAzimuthTimestamp {
+        path: path.to_path_buf(),
+        azimuth,
+        found,
+        unit,
+        reason,
+    };
+    for (a, &t) in timestamps.iter().enumerate() {
+        if t <= 0 {
+            let what = if t == 0 { "zero" } else { "negative" };
+            return Err(bad(a, t, format!("{what} (blank metadata columns?)")));
+        }
+        if let Some(&previous) = a.checked_sub(1).and_then(|p| timestamps.get(p)) {
+            if t <= previous {
+                return Err(bad(
+                    a,
+                    t,
+                    format!("not after azimuth {}'s {previous} {unit}", a - 1),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// `out[r * A + a] = rows[a][11 + r]`: azimuth-major rows to the range × azimuth layout,

@@ -64,6 +64,20 @@ pub enum PolarError {
         expected: usize,
     },
 
+    /// An Oxford-form scan whose per-azimuth timestamps are not positive and strictly
+    /// increasing (blank metadata columns, or pixels of another format).
+    #[error(
+        "{path}: azimuth {azimuth} has timestamp {found} {unit}: {reason}; per-azimuth \
+         timestamps must be positive and strictly increasing"
+    )]
+    BadAzimuthTimestamp {
+        path: PathBuf,
+        azimuth: usize,
+        found: i64,
+        unit: &'static str,
+        reason: String,
+    },
+
     /// An in-memory buffer does not match the dimensions it is declared with.
     #[error("{what}: expected {expected} values, found {found}")]
     ShapeMismatch {

@@ -28,7 +28,12 @@
 //!
 //! * Decoding: [`decode_scan_file`] (layout given or detected from the size),
 //!   [`decode_mulran_polar`], [`decode_mulran_oxford_form`], [`decode_robotcar`],
-//!   [`decode_scan_bytes`]; options in [`DecodeConfig`].
+//!   [`decode_scan_bytes`]; a raw scan or a downsampled image: [`decode_polar_file`],
+//!   [`decode_polar_bytes`]; options in [`DecodeConfig`].
+//! * Hostile input: every decoder checks the size in the PNG header against the sizes it
+//!   accepts (the layouts, the [`DOWNSAMPLED_SIZES`], or at most [`MAX_GRAY8_PIXELS`]) before
+//!   it allocates the pixels, and an Oxford-form scan's per-azimuth timestamps must be
+//!   positive and strictly increasing ([`PolarError::BadAzimuthTimestamp`]).
 //! * Downsampling: [`AreaResizer`] (build once per size pair, reuse) and [`resize_area`],
 //!   reproducing `cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)` for u8 images;
 //!   [`downsample_scan`] makes both RadarLoc sizes ([`NETWORK_SIZE`],
@@ -43,8 +48,9 @@
 //!   its stride becomes exactly invariant to every integer column roll.
 //! * Cartesian view: [`render_cartesian`] with [`CartesianConfig`] (angle 0 up or along +x;
 //!   MulRan azimuth counter-clockwise, RobotCar clockwise).
-//! * PNG I/O: [`read_gray8_png`], [`write_gray_png_atomic`] (temp file + rename),
-//!   [`read_downsampled`] (size-checked).
+//! * PNG I/O: [`read_gray8_png`], [`read_gray8_png_checked`], [`write_gray_png_atomic`]
+//!   (temp file, fsync, rename, fsync of the folder), [`read_downsampled`] and
+//!   [`decode_downsampled`] (size-checked).
 //!
 //! # Example
 //!
@@ -97,8 +103,9 @@ pub use augment::{
 };
 pub use cartesian::{render_cartesian, AzimuthZero, CartesianConfig};
 pub use decode::{
-    decode_mulran_oxford_form, decode_mulran_polar, decode_robotcar, decode_scan_bytes,
-    decode_scan_file, scan_from_gray8, DecodeConfig, MissingAzimuthPolicy,
+    decode_mulran_oxford_form, decode_mulran_polar, decode_polar_bytes, decode_polar_file,
+    decode_robotcar, decode_scan_bytes, decode_scan_file, scan_from_gray8, DecodeConfig,
+    MissingAzimuthPolicy, PolarFile,
 };
 pub use error::{PolarError, Result};
 pub use image::PolarImage;
@@ -108,8 +115,9 @@ pub use phase::{
     max_rotation_start,
 };
 pub use png_io::{
-    decode_gray8_png, encode_gray8_png, read_downsampled, read_gray8_png, write_gray_png_atomic,
-    write_polar_png_atomic, Gray8,
+    decode_downsampled, decode_gray8_png, decode_gray8_png_checked, encode_gray8_png,
+    read_downsampled, read_gray8_png, read_gray8_png_checked, write_gray_png_atomic,
+    write_polar_png_atomic, Gray8, MAX_GRAY8_PIXELS,
 };
 pub use resize::{resize_area, AreaResizer};
 pub use scan::{
@@ -145,6 +153,9 @@ pub const SCAN_CONTEXT_SIZE: DownsampledSize = DownsampledSize {
     width: 120,
     height: 40,
 };
+
+/// The two downsampled sizes RadarLoc uses, network input first.
+pub const DOWNSAMPLED_SIZES: [DownsampledSize; 2] = [NETWORK_SIZE, SCAN_CONTEXT_SIZE];
 
 /// Downsamples a scan (or any range × azimuth image) to `size` with [`AreaResizer`].
 pub fn downsample_scan(image: &PolarImage<u8>, size: DownsampledSize) -> Result<PolarImage<u8>> {
