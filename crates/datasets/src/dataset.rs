@@ -8,6 +8,7 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{DatasetError, Result};
+use crate::lidar::PointCloudConfig;
 use crate::mulran::{MulranConfig, MulranSequence};
 use crate::reading::Sensor;
 use crate::robotcar::{RobotCarConfig, RobotCarTraversal};
@@ -129,6 +130,8 @@ pub struct DatasetConfig {
     pub robotcar: RobotCarConfig,
     /// Reading selection.
     pub selection: SelectionConfig,
+    /// Plausibility limits of the LiDAR point clouds.
+    pub lidar: PointCloudConfig,
 }
 
 /// Sequence folders of `kind` directly under `root`, sorted by name. A MulRan sequence

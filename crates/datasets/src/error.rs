@@ -137,6 +137,41 @@ pub enum DatasetError {
         values: [f32; 4],
     },
 
+    /// A point with a coordinate beyond the plausible range: most likely a file of another
+    /// layout read as float32 x, y, z, intensity points.
+    #[error(
+        "{path}: point {index} = {values:?} has a coordinate beyond ±{max_abs_coordinate_m} m: \
+         not a cloud of float32 x, y, z, intensity points (e.g. an NCLT velodyne .bin, whose \
+         8-byte points hold uint16 x, y, z)?"
+    )]
+    ImplausiblePoint {
+        path: PathBuf,
+        index: usize,
+        values: [f32; 4],
+        max_abs_coordinate_m: f32,
+    },
+
+    /// A point-cloud file with more points than the configured limit.
+    #[error("{path}: {points} points, more than the limit of {max_points} points of one scan")]
+    TooManyPoints {
+        path: PathBuf,
+        points: u64,
+        max_points: u64,
+    },
+
+    /// A blank line between the data lines of a file where each line stands for a scan.
+    #[error("{path}:{line}: blank line (each line must list one scan)")]
+    BlankLine { path: PathBuf, line: usize },
+
+    /// A text file that is not UTF-8.
+    #[error("{path}: not a UTF-8 text file")]
+    NotText { path: PathBuf },
+
+    /// A path in a derived file (or given to write one) that does not lie inside the data
+    /// root the file's paths are relative to.
+    #[error("{path}: {reason}")]
+    BadStoredPath { path: PathBuf, reason: String },
+
     /// An in-memory input the caller built violates a precondition.
     #[error("invalid input: {0}")]
     InvalidInput(String),

@@ -22,7 +22,7 @@
 //! [`RobotCarTraversal`]:
 //!
 //! ```text
-//! <traversal>/radar.timestamps               "<t_us> <chunk>" per line, strictly increasing
+//! <traversal>/radar.timestamps               "<t_us> <chunk>" per line, strictly increasing, no blank line
 //! <traversal>/radar/<t_us>.png               8-bit gray, 400 (or 399) rows × (11 + 3768) cols
 //! <traversal>/gps/ins.csv                    poses: x = northing, y = easting
 //! <traversal>/gps/gps.csv                    optional; 19-character zero-padded timestamps
@@ -51,8 +51,9 @@
 //! are test readings. [`TrainingTuples::build`] lists, per reading, the other readings
 //! within 5 m (positives) and all readings within 20 m (non-negatives); [`EvaluationSet::build`]
 //! keeps the map traversal and the queries with a map reading within 20 m. Both are saved
-//! as versioned JSON recording their parameters; loading another version or other
-//! parameters is an error.
+//! as versioned JSON recording their parameters, with the readings' paths relative to the
+//! data root (`save_in_root`), so a moved or copied root reads its own files from any
+//! working directory; loading another version or other parameters is an error.
 //!
 //! # Example
 //!
@@ -76,7 +77,11 @@
 //! # Errors
 //!
 //! Bad input never panics: every failure is a [`DatasetError`] naming the file (and line
-//! for text files) and the cause.
+//! for text files) and the cause. Files are checked for plausibility, not only syntax:
+//! a blank line inside `radar.timestamps` (it would drop a scan), a LiDAR point beyond
+//! ±1000 m or not finite ([`PointCloudConfig`]; another layout read as float32 points),
+//! a point cloud too big to be a scan. Every reader has an in-memory twin
+//! (`parse_*`, [`png_info_from_bytes`], `from_json`) taking the file's bytes or text.
 
 mod dataset;
 mod error;
@@ -100,16 +105,20 @@ pub use dataset::{
 };
 pub use error::{DatasetError, Result};
 pub use geo::within_radius;
-pub use lidar::{read_ouster_bin, read_velodyne_planar_bin};
+pub use lidar::{
+    parse_ouster_bin, parse_velodyne_planar_bin, read_ouster_bin, read_ouster_bin_with,
+    read_velodyne_planar_bin, read_velodyne_planar_bin_with, PointCloudConfig,
+};
 pub use mulran::{MulranConfig, MulranLayout, MulranRadarFolder, MulranSequence};
 pub use png_header::{
-    read_png_info, PngInfo, RadarImageLayout, AZIMUTHS, MULRAN_RANGE_BINS, OXFORD_METADATA_COLUMNS,
-    ROBOTCAR_RANGE_BINS,
+    png_info_from_bytes, read_png_info, PngInfo, RadarImageLayout, AZIMUTHS, MULRAN_RANGE_BINS,
+    OXFORD_METADATA_COLUMNS, ROBOTCAR_RANGE_BINS,
 };
 pub use poses::{GpsFix, Pose};
 pub use reading::{Reading, ScanFile, Sensor};
 pub use robotcar::{
-    RadarTimestamp, RobotCarConfig, RobotCarPoseSource, RobotCarTraversal, ShortScanPolicy,
+    parse_radar_timestamps, RadarTimestamp, RobotCarConfig, RobotCarPoseSource, RobotCarTraversal,
+    ShortScanPolicy,
 };
 pub use selection::{select_readings, Selection, SelectionConfig, SelectionCounts};
 pub use split::{Circle, TestRegions};

@@ -1,7 +1,7 @@
 //! PNG header checks: size and bit depth of the radar scan layouts, without decoding pixels.
 
 use std::fs::File;
-use std::io::BufReader;
+use std::io::{BufRead, BufReader, Cursor, Seek};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -60,8 +60,9 @@ pub struct PngInfo {
     pub cols: u32,
 }
 
-/// Reads a PNG header and checks it is 8-bit grayscale (non-interlaced or not: both are
-/// accepted), returning its size.
+/// Reads a PNG header (the signature and `IHDR` only: nothing sized by the header is
+/// allocated) and checks it is 8-bit grayscale (interlaced or not: both are accepted),
+/// returning its size. The pixel data is not read: a truncated file passes.
 pub fn read_png_info(path: &Path) -> Result<PngInfo> {
     let file = File::open(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => DatasetError::MissingFile {
@@ -70,13 +71,22 @@ pub fn read_png_info(path: &Path) -> Result<PngInfo> {
         },
         _ => DatasetError::io(path, e),
     })?;
-    let reader = png::Decoder::new(BufReader::new(file))
-        .read_info()
+    png_info_from(BufReader::new(file), path)
+}
+
+/// [`read_png_info`] on the file's bytes held in memory; `path` is only used in messages.
+pub fn png_info_from_bytes(bytes: &[u8], path: &Path) -> Result<PngInfo> {
+    png_info_from(Cursor::new(bytes), path)
+}
+
+fn png_info_from<R: BufRead + Seek>(input: R, path: &Path) -> Result<PngInfo> {
+    let mut decoder = png::Decoder::new(input);
+    let info = decoder
+        .read_header_info()
         .map_err(|e| DatasetError::BadPng {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
-    let info = reader.info();
     if info.color_type != png::ColorType::Grayscale || info.bit_depth != png::BitDepth::Eight {
         return Err(DatasetError::PngFormat {
             path: path.to_path_buf(),

@@ -39,9 +39,14 @@ const MULRAN_FIELDS: [&str; 13] = [
 /// non-decreasing order.
 pub fn read_mulran_poses(path: &Path) -> Result<Vec<Pose<TimestampNs>>> {
     let text = read_text(path, "MulRan poses (global_pose.csv)")?;
+    parse_mulran_poses(&text, path)
+}
+
+/// [`read_mulran_poses`] on the file's text held in memory; `path` is only used in messages.
+pub fn parse_mulran_poses(text: &str, path: &Path) -> Result<Vec<Pose<TimestampNs>>> {
     let mut order = OrderCheck::new(false);
     let mut poses = Vec::new();
-    for (lineno, line) in numbered_lines(&text) {
+    for (lineno, line) in numbered_lines(text) {
         let f = fields(line, Some(','), 13, path, lineno)?;
         let t = int(f[0], MULRAN_FIELDS[0], path, lineno)?;
         order.check(t, path, lineno)?;
@@ -81,7 +86,12 @@ pub const GPS_HEADER: &str = "timestamp,num_satellites,latitude,longitude,altitu
 /// Position = (northing, easting).
 pub fn read_robotcar_ins(path: &Path) -> Result<Vec<Pose<TimestampUs>>> {
     let text = read_text(path, "RobotCar INS poses (gps/ins.csv)")?;
-    let mut lines = numbered_lines(&text);
+    parse_robotcar_ins(&text, path)
+}
+
+/// [`read_robotcar_ins`] on the file's text held in memory; `path` is only used in messages.
+pub fn parse_robotcar_ins(text: &str, path: &Path) -> Result<Vec<Pose<TimestampUs>>> {
+    let mut lines = numbered_lines(text);
     check_header(lines.next(), INS_HEADER, path)?;
     let mut order = OrderCheck::new(false);
     let mut poses = Vec::new();
@@ -143,7 +153,12 @@ impl GpsFix {
 /// timestamps such as `0001547131010502681`, parsed as integers).
 pub fn read_robotcar_gps(path: &Path) -> Result<Vec<GpsFix>> {
     let text = read_text(path, "RobotCar GPS (gps/gps.csv)")?;
-    let mut lines = numbered_lines(&text);
+    parse_robotcar_gps(&text, path)
+}
+
+/// [`read_robotcar_gps`] on the file's text held in memory; `path` is only used in messages.
+pub fn parse_robotcar_gps(text: &str, path: &Path) -> Result<Vec<GpsFix>> {
+    let mut lines = numbered_lines(text);
     check_header(lines.next(), GPS_HEADER, path)?;
     let mut order = OrderCheck::new(false);
     let mut fixes = Vec::new();

@@ -10,7 +10,7 @@ use crate::png_header::{check_radar_png, RadarImageLayout, AZIMUTHS};
 use crate::poses::{read_robotcar_gps, read_robotcar_ins, GpsFix, Pose};
 use crate::reading::{check_lidar_sizes, list_stamped_files, ScanFile, Sensor};
 use crate::selection::{select_readings, Selection, SelectionConfig};
-use crate::text::{fields, int, numbered_lines, read_text, OrderCheck};
+use crate::text::{dense_lines, fields, int, read_text, OrderCheck};
 use crate::time::TimestampUs;
 
 /// What to do with a RobotCar scan that has 399 azimuth rows (a dropped packet).
@@ -139,26 +139,11 @@ impl RobotCarTraversal {
         }
     }
 
-    /// Parses `radar.timestamps` (`<t_us> <chunk>` per line, strictly increasing).
+    /// Parses `radar.timestamps` ([`parse_radar_timestamps`]).
     pub fn radar_timestamps(&self) -> Result<Vec<RadarTimestamp>> {
         let path = self.radar_timestamps_path();
         let text = read_text(&path, "RobotCar radar.timestamps")?;
-        let mut order = OrderCheck::new(true);
-        let mut out = Vec::new();
-        for (lineno, line) in numbered_lines(&text) {
-            let f = fields(line, None, 2, &path, lineno)?;
-            let t = int(f[0], "timestamp", &path, lineno)?;
-            order.check(t, &path, lineno)?;
-            let chunk = int(f[1], "chunk", &path, lineno)?;
-            out.push(RadarTimestamp {
-                t: TimestampUs(t),
-                chunk,
-            });
-        }
-        if out.is_empty() {
-            return Err(DatasetError::NoData { path });
-        }
-        Ok(out)
+        parse_radar_timestamps(&text, &path)
     }
 
     /// Radar scans in `radar.timestamps` order. Each `radar/<t>.png` must exist and be an
@@ -244,4 +229,31 @@ impl RobotCarTraversal {
         let poses = self.poses()?;
         select_readings(sensor, &self.dir, &scans, &poses, config)
     }
+}
+
+/// Parses the text of a `radar.timestamps` file; `path` is only used in messages.
+///
+/// One `<t_us> <chunk>` line per scan, timestamps strictly increasing. A blank line
+/// between data lines is an error ([`DatasetError::BlankLine`]): it would silently drop a
+/// scan. Blank lines at the end of the file are ignored.
+pub fn parse_radar_timestamps(text: &str, path: &Path) -> Result<Vec<RadarTimestamp>> {
+    let mut order = OrderCheck::new(true);
+    let mut out = Vec::new();
+    for line in dense_lines(text, path) {
+        let (lineno, line) = line?;
+        let f = fields(line, None, 2, path, lineno)?;
+        let t = int(f[0], "timestamp", path, lineno)?;
+        order.check(t, path, lineno)?;
+        let chunk = int(f[1], "chunk", path, lineno)?;
+        out.push(RadarTimestamp {
+            t: TimestampUs(t),
+            chunk,
+        });
+    }
+    if out.is_empty() {
+        return Err(DatasetError::NoData {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(out)
 }

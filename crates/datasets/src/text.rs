@@ -5,10 +5,13 @@ use std::path::Path;
 
 use crate::error::{DatasetError, Result};
 
-/// Reads a whole text file, mapping a missing file to [`DatasetError::MissingFile`].
+/// Reads a whole text file, mapping a missing file to [`DatasetError::MissingFile`] and
+/// one that is not UTF-8 to [`DatasetError::NotText`].
 pub(crate) fn read_text(path: &Path, what: &'static str) -> Result<String> {
-    match std::fs::read_to_string(path) {
-        Ok(s) => Ok(s),
+    match std::fs::read(path) {
+        Ok(bytes) => String::from_utf8(bytes).map_err(|_| DatasetError::NotText {
+            path: path.to_path_buf(),
+        }),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(DatasetError::MissingFile {
             path: path.to_path_buf(),
             what,
@@ -23,6 +26,32 @@ pub(crate) fn numbered_lines(text: &str) -> impl Iterator<Item = (usize, &str)> 
         .enumerate()
         .map(|(i, l)| (i + 1, l.trim()))
         .filter(|(_, l)| !l.is_empty())
+}
+
+/// Non-empty lines with their 1-based line numbers, as [`numbered_lines`], but a blank line
+/// followed by a data line is a [`DatasetError::BlankLine`] (blank lines at the end of the
+/// file are ignored): for files where every line stands for a scan.
+pub(crate) fn dense_lines<'a>(
+    text: &'a str,
+    path: &'a Path,
+) -> impl Iterator<Item = Result<(usize, &'a str)>> + 'a {
+    let mut blank = None;
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter_map(move |(n, line)| {
+            if line.is_empty() {
+                blank = blank.or(Some(n));
+                return None;
+            }
+            Some(match blank {
+                Some(line) => Err(DatasetError::BlankLine {
+                    path: path.to_path_buf(),
+                    line,
+                }),
+                None => Ok((n, line)),
+            })
+        })
 }
 
 /// Splits a line on `sep` and checks the field count.

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{DatasetError, Result};
 use crate::geo::within_radius;
 use crate::reading::Reading;
-use crate::versioned::{load_json, same_param, save_json};
+use crate::versioned::{common_root, load_json, parse_json, same_param, save_json, WithReadings};
 
 /// Parameters of the training tuples (paper values in `Default`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -84,8 +84,8 @@ pub struct TrainingTuples {
 impl TrainingTuples {
     /// `kind` field of the file.
     pub const KIND: &'static str = "radarloc-training-tuples";
-    /// Format version written and accepted.
-    pub const VERSION: u32 = 1;
+    /// Format version written and accepted (2: paths relative to the data root).
+    pub const VERSION: u32 = 2;
 
     /// Builds the tuples with kiddo radius queries.
     pub fn build(readings: &[Reading], config: TupleConfig) -> Result<Self> {
@@ -124,24 +124,45 @@ impl TrainingTuples {
         self.readings.is_empty()
     }
 
-    /// Writes the tuples as versioned JSON (atomically).
-    pub fn save(&self, path: &Path) -> Result<()> {
-        save_json(path, self)
+    /// Writes the tuples as versioned JSON (atomically and durably), the readings' paths
+    /// relative to `data_root`, which must hold the file and every reading. A file already
+    /// holding the same content is left untouched; returns whether the file was written.
+    pub fn save_in_root(&self, path: &Path, data_root: &Path) -> Result<bool> {
+        save_json(path, self, data_root)
     }
 
-    /// Reads tuples saved by [`TrainingTuples::save`]; a file of another version, or made
-    /// with other parameters than `expected`, is an error.
+    /// [`TrainingTuples::save_in_root`] with the data root taken as the deepest folder
+    /// holding the file and every reading (for a file under `<root>/prepared/`: `<root>`).
+    pub fn save(&self, path: &Path) -> Result<bool> {
+        self.save_in_root(path, &common_root(path, self)?)
+    }
+
+    /// Reads tuples saved by [`TrainingTuples::save`], their paths resolved against the
+    /// data root the file lies in; a file of another version (version 1 stored paths as
+    /// given, not relative to the root: run `prepare` again), or made with other parameters
+    /// than `expected`, is an error.
     pub fn load(path: &Path, expected: &TupleConfig) -> Result<Self> {
         let t: TrainingTuples = load_json(path, Self::KIND, Self::VERSION)?;
-        if !t.params.matches(expected) {
+        t.checked(path, expected)
+    }
+
+    /// [`TrainingTuples::load`] on the file's text held in memory; `path` is where the file
+    /// lies (it locates the data root) and names it in messages.
+    pub fn from_json(text: &str, path: &Path, expected: &TupleConfig) -> Result<Self> {
+        let t: TrainingTuples = parse_json(text, path, Self::KIND, Self::VERSION)?;
+        t.checked(path, expected)
+    }
+
+    fn checked(self, path: &Path, expected: &TupleConfig) -> Result<Self> {
+        if !self.params.matches(expected) {
             return Err(DatasetError::ParamsMismatch {
                 path: path.to_path_buf(),
-                found: format!("{:?}", t.params),
+                found: format!("{:?}", self.params),
                 requested: format!("{expected:?}"),
             });
         }
-        t.check_consistent(path)?;
-        Ok(t)
+        self.check_consistent(path)?;
+        Ok(self)
     }
 
     fn check_consistent(&self, path: &Path) -> Result<()> {
@@ -213,8 +234,8 @@ pub struct EvaluationSet {
 impl EvaluationSet {
     /// `kind` field of the file.
     pub const KIND: &'static str = "radarloc-evaluation-set";
-    /// Format version written and accepted.
-    pub const VERSION: u32 = 1;
+    /// Format version written and accepted (2: paths relative to the data root).
+    pub const VERSION: u32 = 2;
 
     /// Builds the set: keeps every map reading and the queries with a map reading within
     /// `query_map_radius_m`.
@@ -245,22 +266,54 @@ impl EvaluationSet {
         })
     }
 
-    /// Writes the set as versioned JSON (atomically).
-    pub fn save(&self, path: &Path) -> Result<()> {
-        save_json(path, self)
+    /// Writes the set as versioned JSON (atomically and durably), the readings' paths
+    /// relative to `data_root`, which must hold the file and every reading. A file already
+    /// holding the same content is left untouched; returns whether the file was written.
+    pub fn save_in_root(&self, path: &Path, data_root: &Path) -> Result<bool> {
+        save_json(path, self, data_root)
     }
 
-    /// Reads a set saved by [`EvaluationSet::save`]; a file of another version, or made
-    /// with other parameters than `expected`, is an error.
+    /// [`EvaluationSet::save_in_root`] with the data root taken as the deepest folder
+    /// holding the file and every reading (for a file under `<root>/prepared/`: `<root>`).
+    pub fn save(&self, path: &Path) -> Result<bool> {
+        self.save_in_root(path, &common_root(path, self)?)
+    }
+
+    /// Reads a set saved by [`EvaluationSet::save`], its paths resolved against the data
+    /// root the file lies in; a file of another version (version 1 stored paths as given:
+    /// run `prepare` again), or made with other parameters than `expected`, is an error.
     pub fn load(path: &Path, expected: &EvalSetConfig) -> Result<Self> {
         let s: EvaluationSet = load_json(path, Self::KIND, Self::VERSION)?;
-        if !same_param(s.params.query_map_radius_m, expected.query_map_radius_m) {
+        s.checked(path, expected)
+    }
+
+    /// [`EvaluationSet::load`] on the file's text held in memory; `path` is where the file
+    /// lies (it locates the data root) and names it in messages.
+    pub fn from_json(text: &str, path: &Path, expected: &EvalSetConfig) -> Result<Self> {
+        let s: EvaluationSet = parse_json(text, path, Self::KIND, Self::VERSION)?;
+        s.checked(path, expected)
+    }
+
+    fn checked(self, path: &Path, expected: &EvalSetConfig) -> Result<Self> {
+        if !same_param(self.params.query_map_radius_m, expected.query_map_radius_m) {
             return Err(DatasetError::ParamsMismatch {
                 path: path.to_path_buf(),
-                found: format!("{:?}", s.params),
+                found: format!("{:?}", self.params),
                 requested: format!("{expected:?}"),
             });
         }
-        Ok(s)
+        Ok(self)
+    }
+}
+
+impl WithReadings for TrainingTuples {
+    fn readings_mut(&mut self) -> Vec<&mut Reading> {
+        self.readings.iter_mut().collect()
+    }
+}
+
+impl WithReadings for EvaluationSet {
+    fn readings_mut(&mut self) -> Vec<&mut Reading> {
+        self.map.iter_mut().chain(self.query.iter_mut()).collect()
     }
 }

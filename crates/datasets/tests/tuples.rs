@@ -108,11 +108,13 @@ fn tuples_round_trip_and_reject_other_params_and_versions() -> anyhow::Result<()
         "{err}"
     );
 
-    let text = std::fs::read_to_string(&path)?.replacen("\"version\": 1", "\"version\": 7", 1);
+    let current = format!("\"version\": {}", TrainingTuples::VERSION);
+    let text = std::fs::read_to_string(&path)?.replacen(&current, "\"version\": 7", 1);
     std::fs::write(&path, text)?;
     let err = TrainingTuples::load(&path, &TupleConfig::default()).unwrap_err();
     assert!(
-        matches!(&err, DatasetError::VersionMismatch { expected: 1, found, .. } if found == "7"),
+        matches!(&err, DatasetError::VersionMismatch { expected, found, .. }
+            if *expected == TrainingTuples::VERSION && found == "7"),
         "{err}"
     );
 
