@@ -133,3 +133,35 @@ fn generated_data_and_runs_are_ignored() {
         );
     }
 }
+
+/// The user-facing documents point only at files of the repository: the paper's facts live
+/// in `docs/`, and the fixture folders are named by their lookup (`radarloc-fixtures`).
+#[test]
+fn docs_do_not_point_outside_the_repository() {
+    let mut docs: Vec<PathBuf> = ["README.md", "ARCHITECTURE.md", "BENCHMARKS.md"]
+        .iter()
+        .map(|f| root().join(f))
+        .collect();
+    let mut in_docs: Vec<PathBuf> = std::fs::read_dir(root().join("docs"))
+        .expect("docs/ exists")
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "md"))
+        .collect();
+    in_docs.sort();
+    assert!(
+        in_docs.iter().any(|p| p.ends_with("paper.md")),
+        "docs/paper.md holds the paper's protocol and figures"
+    );
+    docs.extend(in_docs);
+    for doc in docs {
+        let text = read(&doc);
+        for (i, line) in text.lines().enumerate() {
+            assert!(
+                !line.contains("../shared"),
+                "{}:{}: points outside the repository: {line}",
+                doc.display(),
+                i + 1
+            );
+        }
+    }
+}

@@ -1,4 +1,4 @@
-//! Training augmentation of point clouds (../shared/reference.md, "LiDAR network"),
+//! Training augmentation of point clouds (the paper's, `docs/paper.md`, "Training"),
 //! every operation drawing from the caller's seeded RNG:
 //!
 //! 1. jitter: `N(0, σ 0.1)` per coordinate, clipped to ±0.2 m;

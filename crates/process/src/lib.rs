@@ -11,9 +11,10 @@
 //!   `CANDLE_NUM_THREADS − 1` threads (default: rayon's thread count), whose workers spin
 //!   25 000 iterations after each op — on the same cores as the rayon workers that run this
 //!   project's kernels. With `CANDLE_NUM_THREADS=1` those ops run on the calling thread; the
-//!   RadarLoc and MinkLoc training steps were faster that way at 2 threads, and a short spin
-//!   limit with the pool on was slower again (BENCHMARKS.md, sparse section). Rayon's own
-//!   thread count (`RAYON_NUM_THREADS`) is not touched.
+//!   RadarLoc and MinkLoc training steps were faster that way at 2 threads (RadarLoc's
+//!   batch-16 step 207–221 ms instead of 223–229 ms, MinkLoc's batch-8 step 407–480 ms
+//!   instead of 522–536 ms), and a short spin limit with the pool on was slower again. Rayon's
+//!   own thread count (`RAYON_NUM_THREADS`) is not touched.
 //! - **freed memory kept** ([`keep_freed_memory`], glibc only): by default glibc serves blocks
 //!   above a dynamic threshold (≤ 32 MiB) with fresh mappings and hands the heap's free top back
 //!   to the kernel once it exceeds twice that threshold. The training steps allocate and free

@@ -1,4 +1,4 @@
-//! Recall@N with the protocol of `../shared/reference.md`:
+//! Recall@N with the paper's protocol (`docs/paper.md`, "Protocol"):
 //!
 //! - query readings with no map reading within `query_filter_radius_m` (20 m) are removed;
 //! - each remaining query is *localised at N* if any of its top-N retrieved map readings
