@@ -37,6 +37,10 @@ enum Command {
     TrainRadar(commands::train_radar::Args),
     /// Evaluate a trained run (RadarLoc, VGG-16/NetVLAD or MinkLoc) on any data root.
     Evaluate(commands::evaluate::Args),
+    /// Embed every kept reading of one sequence with a run's model into a map folder.
+    BuildMap(commands::build_map::Args),
+    /// Localise the scans of a sequence or a folder of raw scans against a map.
+    Localize(commands::localize::Args),
     /// Train MinkLoc (the LiDAR branch) and evaluate it on every LiDAR evaluation set.
     TrainLidar(commands::train_lidar::Args),
     /// Train (or load) RadarLoc and MinkLoc on the same data and print the paper's Table 3.
@@ -62,6 +66,8 @@ fn main() -> anyhow::Result<()> {
         Command::EmbedRadar(args) => commands::embed_radar::run(args),
         Command::EmbedLidar(args) => commands::embed_lidar::run(args),
         Command::Evaluate(args) => commands::evaluate::run(args),
+        Command::BuildMap(args) => commands::build_map::run(args),
+        Command::Localize(args) => commands::localize::run(args),
         Command::TrainRadar(args) => commands::train_radar::run(args),
         Command::TrainLidar(args) => commands::train_lidar::run(args),
         Command::CompareRadarLidar(args) => commands::compare_radar_lidar::run(args),

@@ -1,11 +1,13 @@
 //! One module per command; each exposes `Args` (clap) and `run(Args)`.
 
 pub mod baselines;
+pub mod build_map;
 pub mod compare_radar_lidar;
 pub mod embed_lidar;
 pub mod embed_radar;
 pub mod evaluate;
 pub mod list_readings;
+pub mod localize;
 pub mod prepare;
 pub mod show_scan;
 pub mod synth;
