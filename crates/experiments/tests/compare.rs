@@ -46,6 +46,9 @@ fn tiny_config() -> CompareConfig {
     radar.train.val_max_batches = 1;
     radar.eval.batch_size = 8;
     radar.prepare.tuples = tuples;
+    // A validation stretch and gap to scale with the tiny traversals.
+    radar.validation.link_m = 2.0;
+    radar.validation.gap_m = 2.0;
     let mut lidar = TrainLidarConfig {
         model: MinkLocConfig {
             planes: vec![8, 16, 16, 16],
@@ -63,6 +66,8 @@ fn tiny_config() -> CompareConfig {
     lidar.train.val_max_batches = 1;
     lidar.eval.batch_size = 8;
     lidar.prepare.tuples = tuples;
+    lidar.validation.link_m = 2.0;
+    lidar.validation.gap_m = 2.0;
     CompareConfig {
         radar,
         lidar,

@@ -92,6 +92,8 @@ fn tiny_config() -> TrainLidarConfig {
         positive_radius_m: 5.0,
         non_negative_radius_m: 20.0,
     };
+    // The test traversals are too short for a gap beside the validation stretch.
+    c.validation.gap_m = 0.0;
     c
 }
 

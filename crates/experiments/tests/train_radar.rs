@@ -3,11 +3,12 @@
 
 use std::path::Path;
 
-use radarloc_datasets::TupleConfig;
+use radarloc_datasets::{DatasetKind, TupleConfig};
 use radarloc_experiments::config::load_toml_or_default;
+use radarloc_experiments::evaluate::{evaluate, EvaluateRequest};
 use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 use radarloc_experiments::train_radar::{
-    run, InputConfig, RadarModelKind, TrainRadarConfig, TrainRadarRequest,
+    run, run_seeds, InputConfig, RadarModelKind, TrainRadarConfig, TrainRadarRequest,
 };
 use radarloc_metric::{BatchSamplerConfig, EpochRecord};
 use radarloc_radar_net::{RadarLocConfig, Vgg16NetVladConfig};
@@ -45,6 +46,9 @@ fn tiny_config() -> TrainRadarConfig {
         positive_radius_m: 2.0,
         non_negative_radius_m: 5.0,
     };
+    // A validation stretch and gap to scale with it.
+    c.validation.link_m = 2.0;
+    c.validation.gap_m = 2.0;
     c
 }
 
@@ -191,6 +195,51 @@ fn train_radar_runs_end_to_end_and_resumes() {
         "{md}"
     );
     assert!(md.contains("random rotation"));
+
+    // The validation stretch is held out of the training split and evaluated too.
+    let v = report.validation.as_ref().expect("a validation report");
+    assert_eq!(v.set, "validation");
+    assert!(report.val_readings > 0 && report.split.val_queries > 0, "{:?}", report.split);
+    assert!(md.contains("Validation stretch"), "{md}");
+
+    // `evaluate` on the same root with the run's own settings reproduces the run's rows
+    // (the same model, sets, rotations and rankings), and draws a map plot per set.
+    let out = tmp.path().join("evaluated");
+    let ev = evaluate(&EvaluateRequest {
+        run: run_dir.clone(),
+        data_root: data.clone(),
+        dataset: DatasetKind::Mulran,
+        config: None,
+        out: Some(out.clone()),
+    })
+    .unwrap();
+    let mulran: Vec<&EvaluationReport> = report
+        .sets
+        .iter()
+        .filter(|s| s.dataset == "mulran")
+        .collect();
+    assert_eq!(ev.sets.len(), mulran.len());
+    for (e, own) in ev.sets.iter().zip(&mulran) {
+        assert_eq!(&e.methods, &own.methods, "{}", e.set);
+    }
+    assert_eq!(ev.map_plots.len(), ev.sets.len());
+    for p in &ev.map_plots {
+        assert!(std::fs::metadata(out.join(p)).unwrap().len() > 1000, "{p}");
+    }
+    assert!(out.join("report.json").is_file() && out.join("report.md").is_file());
+    // Overrides of anything but [prepare] / [eval] are refused, naming the file.
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, "[model]\nplanes = [1, 2, 3, 4]\n").unwrap();
+    let e = evaluate(&EvaluateRequest {
+        run: run_dir.clone(),
+        data_root: data.clone(),
+        dataset: DatasetKind::Mulran,
+        config: Some(bad),
+        out: Some(out.clone()),
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("bad.toml") && e.contains("[model]"), "{e}");
 
     // Starting a new run in the same folder is refused.
     assert!(run(&req).unwrap_err().to_string().contains("--resume"));
@@ -406,4 +455,57 @@ fn missing_data_root_is_a_clear_error() {
     };
     let err = run(&req).unwrap_err().to_string();
     assert!(err.contains("nowhere") && err.contains("MulRan"), "{err}");
+}
+
+/// `run_seeds`: one run per seed in `seed-<s>/`, a summary whose cells hold each seed's
+/// value, and a rerun that reuses the finished runs.
+#[test]
+fn seeds_train_one_run_each_and_summarise_every_cell() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let synth = SynthConfig {
+        presets: vec![Preset::Sejong],
+        scale: Scale::Tiny,
+        sensors: Sensors::parse("radar").unwrap(),
+        ..SynthConfig::default()
+    };
+    ensure_synthetic(&synth, &data).unwrap();
+    let mut cfg = tiny_config();
+    cfg.train.epochs = 1;
+    let req = TrainRadarRequest {
+        config: cfg,
+        data_root: Some(data),
+        repo_root: tmp.path().to_path_buf(),
+        run_dir: Some(tmp.path().join("seeds")),
+        resume: None,
+        with_runs: Vec::new(),
+        unseen_root: None,
+        validation_only: false,
+    };
+    let s = run_seeds(&req, &[3, 4]).unwrap();
+    assert_eq!(s.seeds, vec![3, 4]);
+    for seed in [3, 4] {
+        let dir = tmp.path().join("seeds").join(format!("seed-{seed}"));
+        let cfg: TrainRadarConfig = load_toml_or_default(Some(&dir.join("config.toml"))).unwrap();
+        assert_eq!(cfg.train.seed, seed);
+    }
+    // Validation and every set's rows, each with one value per seed.
+    assert!(s.cells.iter().any(|c| c.set == "validation"));
+    assert!(s.cells.iter().all(|c| c.at_5m.len() == 2 && c.at_10m.len() == 2));
+    // The two seeds train different RadarLoc weights.
+    let w = |seed: u64| {
+        std::fs::read(
+            tmp.path()
+                .join("seeds")
+                .join(format!("seed-{seed}"))
+                .join("weights.safetensors"),
+        )
+        .unwrap()
+    };
+    assert_ne!(w(3), w(4));
+    let md = std::fs::read_to_string(tmp.path().join("seeds").join("summary.md")).unwrap();
+    assert!(md.contains("±") && md.contains("RadarLoc"), "{md}");
+    // A rerun reuses the finished runs and writes the same summary.
+    let again = run_seeds(&req, &[3, 4]).unwrap();
+    assert_eq!(again.cells, s.cells);
 }

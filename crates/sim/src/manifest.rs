@@ -11,7 +11,7 @@ use crate::error::{Result, SimError};
 /// Bumped whenever the generator's code changes its output for the same seed and config
 /// (version 2: calibrated worlds — Sejong new town and longer test stretch, open riverside,
 /// shorter pose gap; version 3: the trees of regular rows vary in size; version 4: Sejong's
-/// `small` route runs on through 4.9 km of training road after the first test region).
+/// `small` route runs on through 5.5 km of training road after the first test region).
 pub const GENERATOR_VERSION: u32 = 4;
 
 /// The manifest's file name.

@@ -318,9 +318,9 @@ pub fn spec(preset: Preset) -> PresetSpec {
                 reverse: (0.25, 0.1),
                 reverse_within_m: Some(1700.0),
                 tiny: (185.0, 35.0),
-                // The first test region and 4.9 km of training road after it: about
-                // 4 700 training scans over the two traversals, ten per Sejong test scan.
-                small: (150.0, 6000.0),
+                // The first test region and 5.5 km of training road after it: about
+                // 4 800 training scans over the two traversals, ten per Sejong test scan.
+                small: (150.0, 6600.0),
                 small_eval: Some((150.0, 1700.0)),
                 cruise: 10.0,
                 // 2019-08-20 05:43 UTC and 2019-08-22 06:11 UTC.
@@ -1164,7 +1164,7 @@ mod tests {
     fn an_evaluation_only_sejong_drives_its_test_region_without_the_training_road() {
         let full = build_scene(spec(Preset::Sejong), Scale::Small, 0);
         let eval = build_scene_for(spec(Preset::Sejong), Scale::Small, 0, true);
-        assert!((full.route.length() - 6000.0).abs() < 1.0, "{}", full.route.length());
+        assert!((full.route.length() - 6600.0).abs() < 1.0, "{}", full.route.length());
         assert!((eval.route.length() - 1700.0).abs() < 1.0, "{}", eval.route.length());
         // The same start; other presets drive the same route either way.
         let (a, b) = (full.route.at(0.0).0, eval.route.at(0.0).0);

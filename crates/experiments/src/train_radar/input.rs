@@ -277,3 +277,83 @@ impl ScanImages {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use radarloc_datasets::{Sensor, TaggedTimestamp, TimeUnit};
+    use radarloc_polar::{write_polar_png_atomic, MULRAN_RANGE_BINS};
+    use std::path::Path;
+
+    /// A raw MulRan polar scan (3360 range rows × 400 azimuths) of seeded noise with a
+    /// few bright azimuths, and its prepared images, as `prepare` writes them.
+    fn raw_reading(dir: &Path, seed: u64) -> Reading {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (h, w) = (MULRAN_RANGE_BINS, 400);
+        let data: Vec<u8> = (0..h * w)
+            .map(|i| {
+                let a = i % w;
+                if a % 37 == 3 {
+                    200
+                } else {
+                    rng.random_range(0..60)
+                }
+            })
+            .collect();
+        let img = PolarImage::from_vec(h, w, data).unwrap();
+        let seq = dir.join("Seq01");
+        let path = seq.join("polar").join(format!("{seed}.png"));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        write_polar_png_atomic(&path, &img).unwrap();
+        let ts = TaggedTimestamp {
+            value: seed as i64,
+            unit: TimeUnit::Nanoseconds,
+        };
+        let r = Reading {
+            sensor: Sensor::Radar,
+            timestamp: ts,
+            pose_timestamp: ts,
+            x: 0.0,
+            y: 0.0,
+            path,
+            sequence_dir: seq,
+            azimuths: None,
+        };
+        for size in [NETWORK_SIZE, SCAN_CONTEXT_SIZE] {
+            let out = r.derived_path(&size.folder_name());
+            std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+            write_polar_png_atomic(&out, &downsample_scan(&img, size).unwrap()).unwrap();
+        }
+        r
+    }
+
+    #[test]
+    fn raw_rotations_are_real_rotations_of_the_scan_not_column_rolls() {
+        let tmp = tempfile::tempdir().unwrap();
+        let readings = vec![raw_reading(tmp.path(), 1), raw_reading(tmp.path(), 2)];
+        let prepared = ScanImages::prepared(&readings).unwrap();
+        let decode = DecodeConfig::default();
+        // No rotation: exactly the prepared images.
+        let same = ScanImages::raw_rotated(&readings, &[0, 400], &decode).unwrap();
+        assert_eq!(same.network[0].data(), prepared.network[0].data());
+        assert_eq!(same.scan_context[1].data(), prepared.scan_context[1].data());
+        // 25 raw azimuths are exactly 24 of the 384 columns (the area weights repeat every
+        // 25 azimuths): a column roll of the prepared image.
+        let r25 = ScanImages::raw_rotated(&readings, &[25, 25], &decode).unwrap();
+        let mut rolled = prepared.network[0].clone();
+        roll_azimuth_in_place(&mut rolled, 24);
+        assert_eq!(r25.network[0].data(), rolled.data());
+        // One raw azimuth is not a whole number of columns: no column roll of the prepared
+        // image equals it, so a model exactly invariant to column rolls is not exactly
+        // invariant to it.
+        let r1 = ScanImages::raw_rotated(&readings, &[1, 1], &decode).unwrap();
+        let differs_from_every_roll = (0..384).all(|k| {
+            let mut x = prepared.network[0].clone();
+            roll_azimuth_in_place(&mut x, k);
+            x.data() != r1.network[0].data()
+        });
+        assert!(differs_from_every_roll);
+        // Mismatched lengths are refused.
+        assert!(ScanImages::raw_rotated(&readings, &[1], &decode).is_err());
+    }
+}
