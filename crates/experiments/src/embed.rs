@@ -382,20 +382,18 @@ mod tests {
     use super::*;
     use anyhow::Context;
 
+    /// The fixtures the crate's tests read: their absence fails here, visibly.
+    #[test]
+    fn fixtures_present() {
+        radarloc_fixtures::assert_present(&[
+            "torch/radarloc_random.safetensors",
+            "real/robotcar",
+        ]);
+    }
+
     fn fixtures() -> Option<PathBuf> {
-        let dir = PathBuf::from(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/fixtures"
-        ));
-        if dir.join("torch/radarloc_random.safetensors").is_file() {
-            Some(dir)
-        } else {
-            eprintln!(
-                "embed tests: skipped, fixture folder {} is absent",
-                dir.display()
-            );
-            None
-        }
+        radarloc_fixtures::require("torch/radarloc_random.safetensors")?;
+        radarloc_fixtures::root()
     }
 
     fn options(fx: &Path, input: EmbedInput, out: PathBuf) -> EmbedOptions {

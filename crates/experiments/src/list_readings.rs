@@ -411,14 +411,9 @@ mod tests {
     /// The real RobotCar fixture (3 scans, gps.csv but no ins.csv), with GPS poses.
     #[test]
     fn robotcar_fixture_with_gps_poses() -> anyhow::Result<()> {
-        let root = PathBuf::from(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../../shared/fixtures/real/robotcar"
-        ));
-        if !root.is_dir() {
-            eprintln!("skipping: fixtures folder {} is absent", root.display());
+        let Some(root) = radarloc_fixtures::require("real/robotcar") else {
             return Ok(());
-        }
+        };
         let mut config = DatasetConfig::default();
         config.robotcar.pose_source = radarloc_datasets::RobotCarPoseSource::Gps;
         let report = list_readings(&root, DatasetKind::RobotCar, None, None, &config)?;

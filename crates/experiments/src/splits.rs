@@ -268,10 +268,11 @@ mod tests {
         )
         .unwrap();
         check_disjoint(&train, &val, std::slice::from_ref(&set)).unwrap();
+        // Validation readings as the map of an evaluation set.
         let leaky = EvaluationSet::build(
             "test",
-            &all[600..700],
             &all[470..480],
+            &all[970..980],
             EvalSetConfig::default(),
         )
         .unwrap();

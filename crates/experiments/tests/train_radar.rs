@@ -73,6 +73,19 @@ fn assert_table_rows_with_baseline(s: &EvaluationReport) {
     );
 }
 
+/// A tiny radar-only synthetic world of `presets` in `<dir>/data`.
+fn tiny_world(dir: &Path, presets: Vec<Preset>) -> std::path::PathBuf {
+    let data = dir.join("data");
+    let synth = SynthConfig {
+        presets,
+        scale: Scale::Tiny,
+        sensors: Sensors::parse("radar").unwrap(),
+        ..SynthConfig::default()
+    };
+    ensure_synthetic(&synth, &data).unwrap();
+    data
+}
+
 fn lines(path: &Path) -> Vec<EpochRecord> {
     std::fs::read_to_string(path)
         .unwrap()
@@ -84,16 +97,9 @@ fn lines(path: &Path) -> Vec<EpochRecord> {
 #[test]
 fn train_radar_runs_end_to_end_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    let synth = SynthConfig {
-        // Sejong (training split + test regions) and the RobotCar-format set: the other
-        // MulRan presets go through the same code as Sejong's evaluation set.
-        presets: vec![Preset::Sejong, Preset::Robotcar],
-        scale: Scale::Tiny,
-        sensors: Sensors::parse("radar").unwrap(),
-        ..SynthConfig::default()
-    };
-    ensure_synthetic(&synth, &data).unwrap();
+    // Sejong (training split + test regions) and the RobotCar-format set: the other MulRan
+    // presets go through the same code as Sejong's evaluation set.
+    let data = tiny_world(tmp.path(), vec![Preset::Sejong, Preset::Robotcar]);
     let run_dir = tmp.path().join("run");
     let cfg = tiny_config();
     let req = TrainRadarRequest {
@@ -330,14 +336,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
 #[test]
 fn train_radar_trains_the_vgg_baseline_beside_radarloc_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    let synth = SynthConfig {
-        presets: vec![Preset::Sejong],
-        scale: Scale::Tiny,
-        sensors: Sensors::parse("radar").unwrap(),
-        ..SynthConfig::default()
-    };
-    ensure_synthetic(&synth, &data).unwrap();
+    let data = tiny_world(tmp.path(), vec![Preset::Sejong]);
     // The baseline's file: a tiny VGG with its own data settings, which the run replaces.
     let vgg_file = tmp.path().join("vgg.toml");
     std::fs::write(
@@ -462,14 +461,7 @@ fn missing_data_root_is_a_clear_error() {
 #[test]
 fn seeds_train_one_run_each_and_summarise_every_cell() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    let synth = SynthConfig {
-        presets: vec![Preset::Sejong],
-        scale: Scale::Tiny,
-        sensors: Sensors::parse("radar").unwrap(),
-        ..SynthConfig::default()
-    };
-    ensure_synthetic(&synth, &data).unwrap();
+    let data = tiny_world(tmp.path(), vec![Preset::Sejong]);
     let mut cfg = tiny_config();
     cfg.train.epochs = 1;
     let req = TrainRadarRequest {

@@ -216,24 +216,27 @@ mod tests {
 
     #[test]
     fn kmeans_finds_separated_clusters() {
-        // Three tight clusters in 2-D, 30 points each.
+        // Two tight clusters in 2-D, 40 points each: Lloyd's iterations find both from any
+        // two distinct starting rows.
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let centres = [[0.0f32, 0.0], [10.0, 0.0], [0.0, 10.0]];
+        let centres = [[0.0f32, 0.0], [10.0, 0.0]];
         let mut data = Vec::new();
-        for i in 0..90 {
-            let c = centres[i % 3];
+        for i in 0..80 {
+            let c = centres[i % 2];
             data.push(c[0] + rng.random_range(-0.1..0.1));
             data.push(c[1] + rng.random_range(-0.1..0.1));
         }
-        let (c, gap) = kmeans(&data, 2, 3, 7).unwrap();
-        for want in centres {
-            let best = (0..3)
-                .map(|j| (c[2 * j] - want[0]).abs() + (c[2 * j + 1] - want[1]).abs())
-                .fold(f32::INFINITY, f32::min);
-            assert!(best < 0.1, "{want:?} not found in {c:?}");
+        for seed in 0..8 {
+            let (c, gap) = kmeans(&data, 2, 2, seed).unwrap();
+            for want in centres {
+                let best = (0..2)
+                    .map(|j| (c[2 * j] - want[0]).abs() + (c[2 * j + 1] - want[1]).abs())
+                    .fold(f32::INFINITY, f32::min);
+                assert!(best < 0.1, "seed {seed}: {want:?} not found in {c:?}");
+            }
+            // The other centre is 10 m away: a gap of ≈ 100 in squared distance.
+            assert!(gap > 90.0, "seed {seed}: {gap}");
         }
-        // The nearest other centre is ≥ 10 m away: a gap of ≈ 100 in squared distance.
-        assert!(gap > 90.0, "{gap}");
         assert!(kmeans(&data, 2, 100, 7).is_err());
     }
 }
