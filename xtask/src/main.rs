@@ -45,6 +45,8 @@ enum Command {
     TrainLidar(commands::train_lidar::Args),
     /// Train (or load) RadarLoc and MinkLoc on the same data and print the paper's Table 3.
     CompareRadarLidar(commands::compare_radar_lidar::Args),
+    /// Seeded mutation fuzzing of the dataset and scan readers (`--target <reader> --seconds N`).
+    Fuzz(commands::fuzz::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -71,5 +73,6 @@ fn main() -> anyhow::Result<()> {
         Command::TrainRadar(args) => commands::train_radar::run(args),
         Command::TrainLidar(args) => commands::train_lidar::run(args),
         Command::CompareRadarLidar(args) => commands::compare_radar_lidar::run(args),
+        Command::Fuzz(args) => commands::fuzz::run(args),
     }
 }

@@ -135,6 +135,44 @@ fn check_points(path: &Path, points: &[[f32; 4]], config: &PointCloudConfig) -> 
     Ok(())
 }
 
+/// How the four values of each point are laid out in a file.
+#[derive(Clone, Copy)]
+enum Layout {
+    /// `x0 y0 z0 i0 x1 y1 ...` (MulRan Ouster, KITTI).
+    Interleaved,
+    /// All x, then all y, z, intensity (RobotCar `velodyne_left`).
+    Planar,
+}
+
+fn parse(
+    bytes: &[u8],
+    path: &Path,
+    config: &PointCloudConfig,
+    layout: Layout,
+) -> Result<Vec<[f32; 4]>> {
+    check_len(path, bytes.len() as u64, config)?;
+    let values = floats(bytes);
+    let n = values.len() / 4;
+    let points: Vec<[f32; 4]> = match layout {
+        Layout::Interleaved => values
+            .chunks_exact(4)
+            .map(|c| [c[0], c[1], c[2], c[3]])
+            .collect(),
+        Layout::Planar => (0..n)
+            .map(|i| {
+                [
+                    values[i],
+                    values[n + i],
+                    values[2 * n + i],
+                    values[3 * n + i],
+                ]
+            })
+            .collect(),
+    };
+    check_points(path, &points, config)?;
+    Ok(points)
+}
+
 /// Reads a MulRan Ouster (or KITTI) `.bin`: interleaved `x0 y0 z0 i0 x1 y1 ...`, with the
 /// default [`PointCloudConfig`].
 ///
@@ -146,7 +184,7 @@ pub fn read_ouster_bin(path: &Path) -> Result<Vec<[f32; 4]>> {
 
 /// [`read_ouster_bin`] with the given limits.
 pub fn read_ouster_bin_with(path: &Path, config: &PointCloudConfig) -> Result<Vec<[f32; 4]>> {
-    parse_ouster_bin(&read_bin(path, config)?, path, config)
+    parse(&read_bin(path, config)?, path, config, Layout::Interleaved)
 }
 
 /// [`read_ouster_bin_with`] on the file's bytes held in memory; `path` is only used in
@@ -156,13 +194,7 @@ pub fn parse_ouster_bin(
     path: &Path,
     config: &PointCloudConfig,
 ) -> Result<Vec<[f32; 4]>> {
-    check_len(path, bytes.len() as u64, config)?;
-    let points: Vec<[f32; 4]> = floats(bytes)
-        .chunks_exact(4)
-        .map(|c| [c[0], c[1], c[2], c[3]])
-        .collect();
-    check_points(path, &points, config)?;
-    Ok(points)
+    parse(bytes, path, config, Layout::Interleaved)
 }
 
 /// Reads a RobotCar `velodyne_left` `.bin`: planar, all x, then all y, z, intensity
@@ -178,7 +210,7 @@ pub fn read_velodyne_planar_bin_with(
     path: &Path,
     config: &PointCloudConfig,
 ) -> Result<Vec<[f32; 4]>> {
-    parse_velodyne_planar_bin(&read_bin(path, config)?, path, config)
+    parse(&read_bin(path, config)?, path, config, Layout::Planar)
 }
 
 /// [`read_velodyne_planar_bin_with`] on the file's bytes held in memory; `path` is only
@@ -188,19 +220,5 @@ pub fn parse_velodyne_planar_bin(
     path: &Path,
     config: &PointCloudConfig,
 ) -> Result<Vec<[f32; 4]>> {
-    check_len(path, bytes.len() as u64, config)?;
-    let values = floats(bytes);
-    let n = values.len() / 4;
-    let (xs, rest) = values.split_at(n);
-    let (ys, rest) = rest.split_at(n);
-    let (zs, is) = rest.split_at(n);
-    let points: Vec<[f32; 4]> = xs
-        .iter()
-        .zip(ys)
-        .zip(zs)
-        .zip(is)
-        .map(|(((x, y), z), i)| [*x, *y, *z, *i])
-        .collect();
-    check_points(path, &points, config)?;
-    Ok(points)
+    parse(bytes, path, config, Layout::Planar)
 }

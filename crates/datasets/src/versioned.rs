@@ -99,20 +99,12 @@ pub(crate) fn write_durably(path: &Path, bytes: &[u8]) -> Result<()> {
     file.sync_all().map_err(|e| DatasetError::io(&tmp, e))?;
     drop(file);
     std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))?;
-    sync_dir(&dir).map_err(|e| DatasetError::io(&dir, e))
-}
-
-/// Flushes a folder's entries to disk (no-op where a folder cannot be opened as a file).
-fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    // The rename itself is durable once the folder is flushed (where it opens as a file).
     #[cfg(unix)]
-    {
-        std::fs::File::open(dir)?.sync_all()
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = dir;
-        Ok(())
-    }
+    std::fs::File::open(&dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| DatasetError::io(&dir, e))?;
+    Ok(())
 }
 
 /// Reads a versioned file: checks `kind` and `version` before decoding the rest, so a

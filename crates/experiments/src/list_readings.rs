@@ -1,18 +1,27 @@
 //! `list_readings`: per sequence and sensor, the reading-selection counts (files,
 //! rejected by Δt, empty, dropped by displacement, kept) and every kept reading, before
 //! any train/test split. Users check a dataset with it; tests and reviewers use it too.
+//!
+//! Every kept reading's file is read in full, not only its header: a truncated or
+//! implausible scan (per-azimuth timestamps zero or not increasing, a LiDAR point beyond
+//! the configured range) is an error naming the file rather than a kept reading.
 
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use rayon::prelude::*;
+
 use radarloc_datasets::{
-    list_sequences, DatasetConfig, DatasetError, DatasetKind, SelectionConfig, SelectionCounts,
-    Sensor, Sequence, TimeUnit,
+    list_sequences, read_ouster_bin_with, read_velodyne_planar_bin_with, DatasetConfig,
+    DatasetError, DatasetKind, Reading, SelectionConfig, SelectionCounts, Sensor, Sequence,
+    TimeUnit,
 };
+use radarloc_polar::{decode_scan_file, DecodeConfig};
 
 use crate::error::Result;
+use crate::prepare::decode_policy;
 
 /// One kept reading.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -115,6 +124,7 @@ pub fn list_readings(
         }
         for s in sensors {
             let selection = seq.select(s, &config.selection)?;
+            verify_contents(kind, s, &selection.kept, config)?;
             report.sequences.push(SequenceReadings {
                 sequence: seq.name(),
                 dir: dir.clone(),
@@ -150,6 +160,34 @@ pub fn list_readings(
         ));
     }
     Ok(report)
+}
+
+/// Reads every kept reading's file in full, in parallel (the readers check only headers
+/// and sizes): a radar scan is decoded, so a truncated PNG or per-azimuth timestamps that
+/// are zero or not increasing are an error naming the file; a LiDAR cloud is read, so a
+/// non-finite or implausible point ([`DatasetConfig::lidar`]) is one too.
+fn verify_contents(
+    kind: DatasetKind,
+    sensor: Sensor,
+    readings: &[Reading],
+    config: &DatasetConfig,
+) -> Result<()> {
+    let decode = DecodeConfig {
+        missing_azimuth_policy: decode_policy(config.robotcar.short_scan),
+        ..DecodeConfig::default()
+    };
+    readings.par_iter().try_for_each(|r| -> Result<()> {
+        match (sensor, kind) {
+            (Sensor::Radar, _) => drop(decode_scan_file(&r.path, None, &decode)?),
+            (Sensor::Lidar, DatasetKind::Mulran) => {
+                drop(read_ouster_bin_with(&r.path, &config.lidar)?)
+            }
+            (Sensor::Lidar, DatasetKind::RobotCar) => {
+                drop(read_velodyne_planar_bin_with(&r.path, &config.lidar)?)
+            }
+        }
+        Ok(())
+    })
 }
 
 /// Writes the report as a readable table: a count line per sequence and sensor, then

@@ -9,7 +9,16 @@
 //! D/prepared/K/S/train.json            training tuples (readings outside the test regions)
 //! D/prepared/K/S/eval_<name>.json      evaluation sets (map = first, query = second traversal)
 //! D/prepared/K/S/summary.json          what was found, written and skipped
+//! D/prepared/.lock                     advisory lock held while `prepare` runs
 //! ```
+//!
+//! The JSON files store the readings' paths relative to `D`, so a moved or copied data
+//! root reads its own images from any working directory. Every output is written
+//! atomically and durably (fsync of the file and its folder), and only when its content
+//! changes: a second `prepare` on an up-to-date root rewrites nothing (images newer than
+//! their raw scan are kept; tuples and evaluation sets are rebuilt in memory and compared;
+//! `summary.json` is rewritten only by a run that wrote something). Two `prepare` runs on
+//! one root take turns: the second waits for the lock on `D/prepared/`.
 //!
 //! LiDAR (`S = lidar`, MulRan `Ouster/`) gets the same tuples and evaluation sets from its
 //! own readings (matched to the poses independently of the radar ones; empty scans skipped
@@ -34,7 +43,7 @@ use radarloc_datasets::{
 };
 use radarloc_polar::{
     decode_scan_file, downsample_scan, write_polar_png_atomic, DecodeConfig, DownsampledSize,
-    MissingAzimuthPolicy, NETWORK_SIZE, SCAN_CONTEXT_SIZE,
+    MissingAzimuthPolicy, DOWNSAMPLED_SIZES,
 };
 
 use crate::error::{ExperimentError, Result};
@@ -100,10 +109,7 @@ impl PrepareConfig {
     /// The decoder options actually used (policy taken from the reader's).
     pub fn effective_decode(&self) -> DecodeConfig {
         let mut decode = self.decode.clone();
-        decode.missing_azimuth_policy = match self.dataset.robotcar.short_scan {
-            ShortScanPolicy::Pad => MissingAzimuthPolicy::Pad,
-            ShortScanPolicy::Reject => MissingAzimuthPolicy::Reject,
-        };
+        decode.missing_azimuth_policy = decode_policy(self.dataset.robotcar.short_scan);
         decode
     }
 
@@ -130,6 +136,14 @@ impl PrepareConfig {
             })
             .chain(self.pairs.iter().cloned())
             .collect()
+    }
+}
+
+/// The decoder's 399-azimuth policy matching the reader's.
+pub(crate) fn decode_policy(short_scan: ShortScanPolicy) -> MissingAzimuthPolicy {
+    match short_scan {
+        ShortScanPolicy::Pad => MissingAzimuthPolicy::Pad,
+        ShortScanPolicy::Reject => MissingAzimuthPolicy::Reject,
     }
 }
 
@@ -293,6 +307,7 @@ pub fn prepare(
     let sensors = sensors.unwrap_or(&config.sensors);
 
     let dirs = list_sequences(data_root, kind)?;
+    let _lock = PreparedLock::acquire(data_root)?;
     let sequences: Vec<Sequence> = dirs
         .iter()
         .map(|d| Sequence::open(kind, d, &config.dataset))
@@ -307,6 +322,8 @@ pub fn prepare(
         notes: Vec::new(),
     };
 
+    // Whether any output (image or JSON) was written: an up-to-date root is left alone.
+    let mut changed = false;
     for &sensor in sensors {
         let mut prepared = Vec::new();
         for seq in sequences.iter().filter(|s| s.has(sensor)) {
@@ -318,6 +335,7 @@ pub fn prepare(
             } else {
                 (0, 0)
             };
+            changed |= images_written > 0;
             let Selection { kept, counts } = selection;
             let (train, test) = match &regions {
                 Some(r) => r.split(&kept),
@@ -351,19 +369,59 @@ pub fn prepare(
         let out_dir = prepared_dir(data_root, kind, sensor);
         std::fs::create_dir_all(&out_dir).map_err(|e| ExperimentError::io(&out_dir, e))?;
 
-        write_train_tuples(data_root, kind, sensor, &prepared, config, &mut summary)?;
-        write_eval_sets(data_root, kind, sensor, &prepared, config, &mut summary)?;
+        changed |= write_train_tuples(data_root, kind, sensor, &prepared, config, &mut summary)?;
+        changed |= write_eval_sets(data_root, kind, sensor, &prepared, config, &mut summary)?;
     }
 
+    // summary.json describes the run that last wrote something.
     for sensor in sensors {
-        let path = prepared_dir(data_root, kind, *sensor).join("summary.json");
-        if path.parent().is_some_and(Path::is_dir) {
+        let path = prepared_dir(data_root, kind, *sensor).join(SUMMARY_FILE);
+        if path.parent().is_some_and(Path::is_dir) && (changed || !path.is_file()) {
             write_json_atomic(&path, &summary)?;
         }
     }
     Ok(summary)
 }
 
+/// File name of the summary of the last `prepare` that wrote something.
+pub const SUMMARY_FILE: &str = "summary.json";
+
+/// An exclusive advisory lock on `<data root>/prepared/` (the file `prepared/.lock`), held
+/// for a whole `prepare`: a second `prepare` on the same root waits for the first to
+/// finish instead of interleaving its writes. Released when dropped (or when the process
+/// dies).
+struct PreparedLock {
+    _file: std::fs::File,
+}
+
+impl PreparedLock {
+    fn acquire(data_root: &Path) -> Result<Self> {
+        let dir = data_root.join("prepared");
+        std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
+        let path = dir.join(".lock");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| ExperimentError::io(&path, e))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                log::info!(
+                    "{}: another prepare holds the lock on {}; waiting for it to finish",
+                    path.display(),
+                    dir.display()
+                );
+                file.lock().map_err(|e| ExperimentError::io(&path, e))?;
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(ExperimentError::io(&path, e)),
+        }
+        Ok(PreparedLock { _file: file })
+    }
+}
+
+/// Builds and saves the training tuples; returns whether the file was (re)written.
 fn write_train_tuples(
     data_root: &Path,
     kind: DatasetKind,
@@ -371,7 +429,7 @@ fn write_train_tuples(
     prepared: &[PreparedSequence],
     config: &PrepareConfig,
     summary: &mut PrepareSummary,
-) -> Result<()> {
+) -> Result<bool> {
     let mut readings = Vec::new();
     let mut names = Vec::new();
     for p in prepared.iter().filter(|p| p.has_regions) {
@@ -384,11 +442,11 @@ fn write_train_tuples(
         summary.notes.push(format!(
             "{sensor}: no sequence with test regions has readings outside them: no training tuples written"
         ));
-        return Ok(());
+        return Ok(false);
     }
     let tuples = TrainingTuples::build(&readings, config.tuples)?;
     let path = train_tuples_path(data_root, kind, sensor);
-    tuples.save(&path)?;
+    let written = tuples.save_in_root(&path, data_root)?;
     let total_pos: usize = tuples.tuples.iter().map(|t| t.positives.len()).sum();
     summary.train.push(TrainSummary {
         sensor,
@@ -402,9 +460,10 @@ fn write_train_tuples(
             .count(),
         path,
     });
-    Ok(())
+    Ok(written)
 }
 
+/// Builds and saves the evaluation sets; returns whether any file was (re)written.
 fn write_eval_sets(
     data_root: &Path,
     kind: DatasetKind,
@@ -412,7 +471,8 @@ fn write_eval_sets(
     prepared: &[PreparedSequence],
     config: &PrepareConfig,
     summary: &mut PrepareSummary,
-) -> Result<()> {
+) -> Result<bool> {
+    let mut written = false;
     for pair in config.pairs(kind) {
         let find = |name: &str| prepared.iter().find(|p| p.name == name);
         let (Some(map), Some(query)) = (find(&pair.map), find(&pair.query)) else {
@@ -442,7 +502,7 @@ fn write_eval_sets(
         }
         let set = EvaluationSet::build(&pair.name, map_test, query_test, config.eval)?;
         let path = eval_set_path(data_root, kind, sensor, &pair.name);
-        set.save(&path)?;
+        written |= set.save_in_root(&path, data_root)?;
         summary.eval_sets.push(EvalSetSummary {
             name: pair.name.clone(),
             sensor,
@@ -454,10 +514,10 @@ fn write_eval_sets(
             path,
         });
     }
-    Ok(())
+    Ok(written)
 }
 
-const SIZES: [DownsampledSize; 2] = [NETWORK_SIZE, SCAN_CONTEXT_SIZE];
+const SIZES: [DownsampledSize; 2] = DOWNSAMPLED_SIZES;
 
 /// Writes both downsampled images of every reading (in parallel, atomically), skipping
 /// those whose outputs are newer than the raw scan. Returns (written, up to date).

@@ -2,9 +2,10 @@
 //!
 //! The input layout is recognised from the image size: raw MulRan polar (400 × 3360),
 //! MulRan `polar_oxford_form` (3371 × 400), RobotCar (3779 × 400; 399 rows are padded or
-//! rejected per [`DecodeConfig`]), or — any other 8-bit grayscale size — an already
-//! downsampled range × azimuth image (e.g. `polar_384_128/`), whose source dataset
-//! (`source_hint`) gives its range resolution and azimuth direction.
+//! rejected per [`DecodeConfig`]), or one of the two downsampled range × azimuth sizes
+//! (384 × 128 of `polar_384_128/`, 120 × 40 of `polar_120_40/`), whose source dataset
+//! (`source_hint`) gives its range resolution and azimuth direction. Any other size is an
+//! error naming the file and the sizes accepted, before the pixels are allocated.
 //!
 //! Orientation: see [`radarloc_polar::render_cartesian`] — the sensor sits at the centre,
 //! angle 0 points up (or along +x), MulRan azimuths grow counter-clockwise and RobotCar
@@ -15,7 +16,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use radarloc_polar::{
-    read_gray8_png, render_cartesian, scan_from_gray8, write_polar_png_atomic, PolarGeometry,
+    decode_polar_file, render_cartesian, write_polar_png_atomic, PolarFile, PolarGeometry,
     PolarImage,
 };
 pub use radarloc_polar::{AzimuthZero, CartesianConfig, DecodeConfig, ScanLayout};
@@ -85,22 +86,22 @@ fn load_polar(
     path: &Path,
     options: &ShowScanOptions,
 ) -> Result<(PolarImage<u8>, PolarGeometry, String, usize)> {
-    let gray = read_gray8_png(path)?;
-    if ScanLayout::detect(gray.width, gray.height).is_some() {
-        let scan = scan_from_gray8(gray, path, None, &options.decode)?;
-        let layout = scan.layout.name().to_owned();
-        let geometry = scan.geometry();
-        return Ok((scan.image, geometry, layout, scan.padded_azimuths));
-    }
-    // A downsampled image: range × azimuth already.
-    let image = PolarImage::from_vec(gray.height, gray.width, gray.pixels)?;
-    let geometry = PolarGeometry::downsampled(
-        options.source_hint,
-        image.range_bins(),
-        image.azimuths(),
-        &options.decode,
-    );
-    Ok((image, geometry, "downsampled".to_owned(), 0))
+    Ok(match decode_polar_file(path, &options.decode)? {
+        PolarFile::Scan(scan) => {
+            let layout = scan.layout.name().to_owned();
+            let geometry = scan.geometry();
+            (scan.image, geometry, layout, scan.padded_azimuths)
+        }
+        PolarFile::Downsampled(image) => {
+            let geometry = PolarGeometry::downsampled(
+                options.source_hint,
+                image.range_bins(),
+                image.azimuths(),
+                &options.decode,
+            );
+            (image, geometry, "downsampled".to_owned(), 0)
+        }
+    })
 }
 
 #[cfg(test)]

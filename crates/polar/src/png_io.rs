@@ -204,24 +204,15 @@ pub fn write_gray_png_atomic(
     }
     tmp.as_file().sync_all().map_err(io_err)?;
     tmp.persist(path).map_err(|e| io_err(e.error))?;
-    sync_dir(dir).map_err(|source| PolarError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })
-}
-
-/// Flushes a directory's entries (a rename inside it) to disk. On platforms where a
-/// directory cannot be opened as a file this is a no-op.
-fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    // The rename itself is durable once the folder is flushed (where it opens as a file).
     #[cfg(unix)]
-    {
-        std::fs::File::open(dir)?.sync_all()
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = dir;
-        Ok(())
-    }
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|source| PolarError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    Ok(())
 }
 
 /// Writes a [`PolarImage`] atomically (width = azimuths, height = range bins).

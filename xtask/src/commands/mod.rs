@@ -6,6 +6,7 @@ pub mod compare_radar_lidar;
 pub mod embed_lidar;
 pub mod embed_radar;
 pub mod evaluate;
+pub mod fuzz;
 pub mod list_readings;
 pub mod localize;
 pub mod prepare;

@@ -11,7 +11,7 @@ use radarloc_experiments::show_scan::{
 #[derive(clap::Args)]
 pub struct Args {
     /// Scan PNG: raw MulRan polar, MulRan polar_oxford_form, RobotCar radar, or a downsampled
-    /// image (recognised from its size).
+    /// image of 384 × 128 or 120 × 40 (recognised from its size; any other size is refused).
     file: PathBuf,
     /// Output PNG (8-bit grayscale, sensor at the centre).
     #[arg(long)]
