@@ -385,10 +385,7 @@ mod tests {
     /// The fixtures the crate's tests read: their absence fails here, visibly.
     #[test]
     fn fixtures_present() {
-        radarloc_fixtures::assert_present(&[
-            "torch/radarloc_random.safetensors",
-            "real/robotcar",
-        ]);
+        radarloc_fixtures::assert_present(&["torch/radarloc_random.safetensors", "real/robotcar"]);
     }
 
     fn fixtures() -> Option<PathBuf> {

@@ -205,7 +205,11 @@ fn train_radar_runs_end_to_end_and_resumes() {
     // The validation stretch is held out of the training split and evaluated too.
     let v = report.validation.as_ref().expect("a validation report");
     assert_eq!(v.set, "validation");
-    assert!(report.val_readings > 0 && report.split.val_queries > 0, "{:?}", report.split);
+    assert!(
+        report.val_readings > 0 && report.split.val_queries > 0,
+        "{:?}",
+        report.split
+    );
     assert!(md.contains("Validation stretch"), "{md}");
 
     // `evaluate` on the same root with the run's own settings reproduces the run's rows
@@ -483,7 +487,10 @@ fn seeds_train_one_run_each_and_summarise_every_cell() {
     }
     // Validation and every set's rows, each with one value per seed.
     assert!(s.cells.iter().any(|c| c.set == "validation"));
-    assert!(s.cells.iter().all(|c| c.at_5m.len() == 2 && c.at_10m.len() == 2));
+    assert!(s
+        .cells
+        .iter()
+        .all(|c| c.at_5m.len() == 2 && c.at_10m.len() == 2));
     // The two seeds train different RadarLoc weights.
     let w = |seed: u64| {
         std::fs::read(

@@ -1,7 +1,7 @@
 //! MinkLoc forward / backward on small synthetic clouds.
 
 use candle_core::{DType, Device, Var};
-use candle_nn::{Optimizer, VarBuilder, VarMap};
+use candle_nn::{Optimizer, VarMap};
 use radarloc_lidar_net::{
     is_buffer, preprocess, seeded_init, LidarNetError, MinkLoc, MinkLocBatch, MinkLocConfig,
     PreprocessConfig, VoxelCloud,
@@ -43,7 +43,7 @@ fn clouds(n: usize) -> Vec<VoxelCloud> {
 
 fn model(cfg: &MinkLocConfig, seed: u64) -> (VarMap, MinkLoc) {
     let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let vb = radarloc_fixtures::seeded::var_builder(&varmap, seed, DType::F32, &Device::Cpu);
     let m = MinkLoc::new(cfg, vb).unwrap();
     let vars = vars(&varmap);
     seeded_init(&vars, seed).unwrap();
@@ -339,7 +339,7 @@ fn half_turn_pooling_is_exactly_invariant_to_a_half_turn() {
     let (varmap, pooled) = model(&cfg, 3);
     // the same weights without the pooling
     let plain_cfg = MinkLocConfig::default();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let vb = radarloc_fixtures::seeded::var_builder(&varmap, 3, DType::F32, &Device::Cpu);
     let plain = MinkLoc::new(&plain_cfg, vb).unwrap();
     let pre = circular_polar();
     let a = preprocess(&cluttered_street(4, 1.0, 11), &pre).unwrap();

@@ -332,17 +332,12 @@ fn augment_is_deterministic_per_seed() {
     assert_ne!(run(4), run(5));
 }
 
-fn fixtures() -> Option<std::path::PathBuf> {
-    let dir = std::path::PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/fixtures"
-    ));
-    if dir.is_dir() {
-        Some(dir)
-    } else {
-        eprintln!("skipping: {} not found", dir.display());
-        None
-    }
+/// The real LiDAR scan of the fixture folder (see `radarloc-fixtures`).
+const KITTI: &str = "real/lidar/kitti00_000094.bin";
+
+#[test]
+fn fixtures_present() {
+    radarloc_fixtures::assert_present(&[KITTI]);
 }
 
 fn read_interleaved(path: &std::path::Path) -> Vec<[f32; 3]> {
@@ -358,8 +353,10 @@ fn read_interleaved(path: &std::path::Path) -> Vec<[f32; 3]> {
 
 #[test]
 fn real_kitti_scan_quantises() {
-    let Some(dir) = fixtures() else { return };
-    let pts = read_interleaved(&dir.join("real/lidar/kitti00_000094.bin"));
+    let Some(scan) = radarloc_fixtures::require(KITTI) else {
+        return;
+    };
+    let pts = read_interleaved(&scan);
     assert_eq!(pts.len(), 121_618);
     let cfg = PreprocessConfig {
         // KITTI's HDL-64E is mounted at 1.73 m: its ground lies near z = -1.73.

@@ -184,7 +184,7 @@ mod tests {
     #[test]
     fn rejects_wrong_channel_count() {
         let vm = candle_nn::VarMap::new();
-        let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+        let vb = radarloc_fixtures::seeded::var_builder(&vm, 0, DType::F32, &Device::Cpu);
         let nv = NetVlad::new(4, 8, true, &vb).unwrap();
         let x = Tensor::zeros((1, 6, 2, 2), DType::F32, &Device::Cpu).unwrap();
         let e = nv.forward(&x).unwrap_err().to_string();

@@ -314,7 +314,11 @@ fn vgg_shapes_on_odd_sizes_and_bad_input() -> Result<()> {
     let cfg = tiny_cfg(ConvKernels::Custom);
     let (_vm, net) = seeded_net(&cfg, DType::F32, 1)?;
     for (h, w, ho, wo) in [(37, 53, 2, 3), (16, 16, 1, 1), (64, 192, 4, 12)] {
-        let x = Tensor::randn(0f32, 1.0, (2, 1, h, w), &Device::Cpu)?;
+        let x = t(
+            randn(&mut ChaCha8Rng::seed_from_u64(h as u64), 2 * h * w, 1.0),
+            &[2, 1, h, w],
+        )
+        .to_dtype(DType::F32)?;
         let stages = net.trunk().stages_t(&x, false)?;
         assert_eq!(stages.len(), VGG16_CONVS.len());
         assert_eq!(stages[0].dims(), &[2, 4, h / 2, w / 2]);
@@ -387,7 +391,10 @@ fn vgg_config_is_validated() {
 fn vgg_trunk_is_roll_equivariant_for_multiples_of_its_stride() -> Result<()> {
     let cfg = tiny_cfg(ConvKernels::Custom);
     let (_vm, net) = seeded_net(&cfg, DType::F64, 2)?;
-    let x = Tensor::randn(0f64, 1.0, (1, 1, 32, 64), &Device::Cpu)?;
+    let x = t(
+        randn(&mut ChaCha8Rng::seed_from_u64(5), 32 * 64, 1.0),
+        &[1, 1, 32, 64],
+    );
     let roll = |t: &Tensor, s: usize| -> Result<Tensor> {
         let w = t.dim(3)?;
         Ok(Tensor::cat(

@@ -1,18 +1,23 @@
-//! Numerical parity with PyTorch on `../shared/fixtures/torch` (random published-model
-//! weights, four real/rolled/random scans): descriptors, running statistics, loss and
-//! gradients, for the stock-candle reference path and for the custom kernels, in f32 and
-//! f64.
+//! Numerical parity with PyTorch on `torch/` of the fixture folder (random published-model
+//! weights, four real/rolled/random scans; see `radarloc-fixtures`): descriptors, running
+//! statistics, loss and gradients, for the stock-candle reference path and for the custom
+//! kernels, in f32 and f64.
 
 mod common;
 
 use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarBuilder;
-use common::{assert_close, l2, leading_block, pair_loss, torch_fixture};
+use common::{assert_close, l2, leading_block, pair_loss, TORCH_FILES};
 use radarloc_radar_net::weights::{load_radarloc, load_state_dict};
 use radarloc_radar_net::{ConvKernels, RadarLoc, RadarLocConfig};
 use std::collections::HashMap;
 use std::path::Path;
+
+#[test]
+fn fixtures_present() {
+    radarloc_fixtures::assert_present(&TORCH_FILES);
+}
 
 const GRAD_KEYS: [&str; 5] = [
     "fe_net.conv0.1.weight",
@@ -53,7 +58,7 @@ fn get<'a>(m: &'a HashMap<String, Tensor>, k: &str) -> Result<&'a Tensor> {
 }
 
 fn eval_parity(kernels: ConvKernels, weights: &str) -> Result<()> {
-    let Some(dir) = torch_fixture("eval_parity") else {
+    let Some(dir) = radarloc_fixtures::require("torch") else {
         return Ok(());
     };
     let x = get(&load(&dir, "inputs.safetensors", DType::F32)?, "x")?.clone();
@@ -104,7 +109,7 @@ fn eval_parity_custom_pth() -> Result<()> {
 
 /// Train-mode forward, running statistics, loss and gradients in `dtype` against `ref_file`.
 fn train_parity(kernels: ConvKernels, dtype: DType) -> Result<()> {
-    let Some(dir) = torch_fixture("train_parity") else {
+    let Some(dir) = radarloc_fixtures::require("torch") else {
         return Ok(());
     };
     let f64_run = dtype == DType::F64;

@@ -347,7 +347,9 @@ pub fn generate(cfg: &SynthConfig, out: &Path, progress: &dyn Progress) -> Resul
     let scenes: Vec<Scene> = cfg
         .presets
         .iter()
-        .map(|&p| presets::build_scene_for(presets::spec(p), cfg.scale, cfg.seed, cfg.evaluation_only))
+        .map(|&p| {
+            presets::build_scene_for(presets::spec(p), cfg.scale, cfg.seed, cfg.evaluation_only)
+        })
         .collect();
     let plans: Vec<Vec<SequencePlan>> = scenes
         .iter()

@@ -1164,15 +1164,25 @@ mod tests {
     fn an_evaluation_only_sejong_drives_its_test_region_without_the_training_road() {
         let full = build_scene(spec(Preset::Sejong), Scale::Small, 0);
         let eval = build_scene_for(spec(Preset::Sejong), Scale::Small, 0, true);
-        assert!((full.route.length() - 6600.0).abs() < 1.0, "{}", full.route.length());
-        assert!((eval.route.length() - 1700.0).abs() < 1.0, "{}", eval.route.length());
+        assert!(
+            (full.route.length() - 6600.0).abs() < 1.0,
+            "{}",
+            full.route.length()
+        );
+        assert!(
+            (eval.route.length() - 1700.0).abs() < 1.0,
+            "{}",
+            eval.route.length()
+        );
         // The same start; other presets drive the same route either way.
         let (a, b) = (full.route.at(0.0).0, eval.route.at(0.0).0);
         assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9);
         let k = build_scene_for(spec(Preset::Kaist), Scale::Small, 0, true);
         assert_eq!(
             k.route.length(),
-            build_scene(spec(Preset::Kaist), Scale::Small, 0).route.length()
+            build_scene(spec(Preset::Kaist), Scale::Small, 0)
+                .route
+                .length()
         );
     }
 

@@ -1,5 +1,6 @@
 //! Times forward / input-gradient / weight-gradient of one sparse conv on the peers' scans
-//! (a profiling aid; the benchmark is `benches/sparse_conv.rs`).
+//! (`data/coords_b8.npy` of the peer data folder, see `radarloc-fixtures`; a profiling aid,
+//! the benchmark is `benches/sparse_conv.rs`).
 //! `cargo run --release -p radarloc-sparse --example profile_conv -- <batch> <k> <s> <cin> <cout> <reps>`
 
 use anyhow::Result;
@@ -34,10 +35,12 @@ fn main() -> Result<()> {
         [b, k, s, ci, co, r] => (*b, *k, *s, *ci, *co, *r),
         _ => (1, 3, 1, 32, 32, 20),
     };
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/peers/data/coords_b8.npy"
-    );
+    let path = radarloc_fixtures::require_peer("data/coords_b8.npy").ok_or_else(|| {
+        anyhow::anyhow!(
+            "the peers' voxelised scans are absent from {}",
+            radarloc_fixtures::peers_dir().display()
+        )
+    })?;
     let arr: Array2<i32> = ndarray_npy::read_npy(path)?;
     let coords: Vec<[i32; 4]> = arr
         .rows()

@@ -103,22 +103,32 @@ pub(crate) fn bn_forward(
 ) -> Vec<f32> {
     let (scale, shift) = bn_affine(mean, var, eps, g, b);
     let ch = ROWS * c.max(1);
-    par_written_chunks(x.len(), ch, |i, yc| {
-        let xc = &x[i * ch..(i * ch + yc.len())];
-        // zipped iterators (no bounds checks) so the channel loop vectorises
-        for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
-            let it = yr.iter_mut().zip(xr).zip(scale.iter().zip(&shift));
-            if relu {
-                it.for_each(|((y, &x), (&a, &b))| {
-                    y.write((x * a + b).max(0.0));
-                });
-            } else {
-                it.for_each(|((y, &x), (&a, &b))| {
-                    y.write(x * a + b);
-                });
+    assert_eq!(x.len() % c.max(1), 0, "rows × channels");
+    assert!(
+        scale.len() == c && shift.len() == c,
+        "one affine pair per channel"
+    );
+    // SAFETY: `x.len()` is a multiple of `c` (rows × channels) and so is every chunk, and
+    // there are `c` affine pairs, so the zipped row and channel loops below write every
+    // element of `yc`.
+    unsafe {
+        par_written_chunks(x.len(), ch, |i, yc| {
+            let xc = &x[i * ch..(i * ch + yc.len())];
+            // zipped iterators (no bounds checks) so the channel loop vectorises
+            for (yr, xr) in yc.chunks_exact_mut(c).zip(xc.chunks_exact(c)) {
+                let it = yr.iter_mut().zip(xr).zip(scale.iter().zip(&shift));
+                if relu {
+                    it.for_each(|((y, &x), (&a, &b))| {
+                        y.write((x * a + b).max(0.0));
+                    });
+                } else {
+                    it.for_each(|((y, &x), (&a, &b))| {
+                        y.write(x * a + b);
+                    });
+                }
             }
-        }
-    })
+        })
+    }
 }
 
 /// Parameters of [`bn_backward`]: the statistics and affine parameters the forward used.
@@ -397,13 +407,21 @@ impl CustomOp2 for AddOp {
         let (a, b) = (f32s(s1, l1, self.name())?, f32s(s2, l2, self.name())?);
         let relu = self.relu;
         let ch = ROWS * c.max(1);
-        let y = par_written_chunks(n * c, ch, |i, yc| {
-            let r = i * ch..i * ch + yc.len();
-            for ((y, a), b) in yc.iter_mut().zip(&a[r.clone()]).zip(&b[r]) {
-                let v = a + b;
-                y.write(if relu { v.max(0.0) } else { v });
-            }
-        });
+        assert!(
+            a.len() == n * c && b.len() == n * c,
+            "{}: operand sizes",
+            self.name()
+        );
+        // SAFETY: `a` and `b` hold `n · c` values, so the zip writes every element of `yc`.
+        let y = unsafe {
+            par_written_chunks(n * c, ch, |i, yc| {
+                let r = i * ch..i * ch + yc.len();
+                for ((y, a), b) in yc.iter_mut().zip(&a[r.clone()]).zip(&b[r]) {
+                    let v = a + b;
+                    y.write(if relu { v.max(0.0) } else { v });
+                }
+            })
+        };
         Ok((CpuStorage::F32(y), Shape::from((n, c))))
     }
 

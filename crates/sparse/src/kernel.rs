@@ -132,8 +132,12 @@ pub(crate) fn par_zeroed_chunks<S: Send>(
 }
 
 /// An `n`-element vector whose chunks of `chunk` elements are written in parallel by
-/// `write(chunk index, chunk)`, which must write every element (no zero-filling pass).
-pub(crate) fn par_written_chunks(
+/// `write(chunk index, chunk)` (no zero-filling pass).
+///
+/// # Safety
+/// `write` must initialise every element of every chunk it is given: the vector's length
+/// is set to `n` afterwards, so an element it skips would be read uninitialised.
+pub(crate) unsafe fn par_written_chunks(
     n: usize,
     chunk: usize,
     write: impl Fn(usize, &mut [std::mem::MaybeUninit<f32>]) + Sync + Send,
@@ -144,6 +148,7 @@ pub(crate) fn par_written_chunks(
         .enumerate()
         .for_each(|(i, c)| write(i, c));
     // SAFETY: the chunks cover `0..n` and `write` initialises every element of its chunk
+    // (this function's contract)
     unsafe { v.set_len(n) };
     v
 }

@@ -3,7 +3,8 @@
 
 use anyhow::Result;
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::{VarBuilder, VarMap};
+use candle_nn::VarMap;
+use radarloc_fixtures::seeded;
 use radarloc_sparse::{
     broadcast_mul, gem_pool, global_avg_pool, global_max_pool, CoordinateSet, SparseBatchNorm,
     SparseConv3d, SparseConvTranspose3d, SparseError, SparseTensor,
@@ -28,7 +29,7 @@ fn small_set() -> Result<Arc<CoordinateSet>> {
 #[test]
 fn layer_names_shapes_and_trunk_wiring() -> Result<()> {
     let vm = VarMap::new();
-    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let vb = seeded::var_builder(&vm, 1, DType::F32, &Device::Cpu);
     let set = small_set()?;
     let conv0 = SparseConv3d::new(2, 4, 3, 1, true, vb.pp("conv0"))?;
     let down = SparseConv3d::new(4, 6, 2, 2, false, vb.pp("down"))?;
@@ -70,7 +71,7 @@ fn layer_names_shapes_and_trunk_wiring() -> Result<()> {
 #[test]
 fn batch_norm_train_eval_and_running_stats() -> Result<()> {
     let vm = VarMap::new();
-    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let vb = seeded::var_builder(&vm, 2, DType::F32, &Device::Cpu);
     let bn = SparseBatchNorm::new(2, vb.pp("bn"))?;
     let set = small_set()?;
     let f = [1.0, 10.0, 2.0, 20.0, 3.0, 30.0, 4.0, 40.0, 5.0, 50.0];
@@ -176,7 +177,7 @@ fn fused_ops_gradients_match_candle_autograd() -> Result<()> {
     let g_out = Tensor::from_slice(&gg, (n, c), &dev)?;
     for (train, relu) in [(true, false), (true, true), (false, true)] {
         let vm = VarMap::new();
-        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let vb = seeded::var_builder(&vm, 3, DType::F32, &dev);
         let bn = SparseBatchNorm::new(c, vb.pp("bn"))?;
         {
             let data = vm.data().lock().unwrap();
@@ -273,7 +274,7 @@ fn fused_ops_gradients_match_candle_autograd() -> Result<()> {
 fn zero_channel_tensors_do_not_panic() -> Result<()> {
     let set = small_set()?;
     let vm = VarMap::new();
-    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let vb = seeded::var_builder(&vm, 4, DType::F32, &Device::Cpu);
     let x = SparseTensor::new(set, Tensor::zeros((5, 0), DType::F32, &Device::Cpu)?)?;
     for (k, s, cout) in [(3, 1, 4), (2, 2, 3), (1, 1, 0), (3, 1, 16)] {
         let conv = SparseConv3d::new(0, cout, k, s, false, vb.pp(format!("c{k}{s}{cout}")))?;
@@ -321,7 +322,7 @@ fn fused_conv_batch_norm_matches_the_chain() -> Result<()> {
             let vms = [VarMap::new(), VarMap::new()];
             let mut layers = Vec::new();
             for vm in &vms {
-                let vb = VarBuilder::from_varmap(vm, DType::F32, &Device::Cpu);
+                let vb = seeded::var_builder(vm, 5, DType::F32, &Device::Cpu);
                 let conv = SparseConv3d::new(cin, cout, k, s, false, vb.pp("c"))?;
                 let bn = SparseBatchNorm::new(cout, vb.pp("bn"))?;
                 layers.push((conv, bn));

@@ -1,32 +1,27 @@
 //! Voxel and kernel-map pair counts of every conv of the MinkLoc-style trunk on the peers'
-//! voxelised scans (`../shared/peers/data/`) against the independent numpy counts in
-//! `expected_counts.json` (cross-checked there against spconv's maps).
+//! voxelised scans (`data/` of the peer data folder, see `radarloc-fixtures`) against the
+//! independent numpy counts in `expected_counts.json` (cross-checked there against spconv's
+//! maps).
 
 #[path = "../benches/trunk.rs"]
 mod trunk;
 
 use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{VarBuilder, VarMap};
+use candle_nn::VarMap;
 use ndarray::Array2;
 use radarloc_sparse::{CoordinateSet, SparseTensor};
-use std::path::Path;
 
 #[test]
 fn trunk_pair_counts_match_the_peers_numpy_counts() -> Result<()> {
-    let dir = Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/peers/data"
-    ));
-    if !dir.is_dir() {
-        eprintln!("skipping: {} not found", dir.display());
+    let Some(dir) = radarloc_fixtures::require_peer("data") else {
         return Ok(());
-    }
+    };
     let coords: Array2<i32> = ndarray_npy::read_npy(dir.join("coords_b8.npy"))?;
     let expected: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("expected_counts.json"))?)?;
     let vm = VarMap::new();
-    let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
+    let vb = radarloc_fixtures::seeded::var_builder(&vm, 0, DType::F32, &Device::Cpu);
     let net = trunk::Trunk::new(&vb)?;
     for b in [1usize, 8] {
         let rows: Vec<[i32; 4]> = coords

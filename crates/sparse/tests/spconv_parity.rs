@@ -1,6 +1,6 @@
 //! Parity with spconv 2.3.8 (CPU) on two real-sized sparse convolutions: the fixture in
-//! `../shared/fixtures/spconv/` (coordinates, weights, outputs; see its README). Output
-//! coordinates are compared as sets, features row by row: max abs error <= 1e-4.
+//! `spconv/` of the fixture folder (coordinates, weights, outputs; see `radarloc-fixtures`).
+//! Output coordinates are compared as sets, features row by row: max abs error <= 1e-4.
 
 use anyhow::{ensure, Context, Result};
 use candle_core::{Device, Tensor};
@@ -8,19 +8,22 @@ use ndarray::{Array2, Array5};
 use ndarray_npy::read_npy;
 use radarloc_sparse::{CoordinateSet, SparseConv3d, SparseTensor};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn fixtures() -> Option<PathBuf> {
-    let p = Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/fixtures/spconv"
-    ));
-    if p.is_dir() {
-        Some(p.to_path_buf())
-    } else {
-        eprintln!("skipping: spconv fixture folder {} not found", p.display());
-        None
+/// The spconv files these tests read, and the peer data of `peer_counts`.
+#[test]
+fn fixtures_present() {
+    let mut files = vec![
+        "spconv/in_coords.npy".to_string(),
+        "spconv/in_feats.npy".into(),
+    ];
+    for prefix in ["subm_k3", "conv_k2s2"] {
+        for part in ["weight", "out_coords", "out_feats"] {
+            files.push(format!("spconv/{prefix}_{part}.npy"));
+        }
     }
+    radarloc_fixtures::assert_present(&files.iter().map(String::as_str).collect::<Vec<_>>());
+    radarloc_fixtures::assert_peers_present(&["data/coords_b8.npy", "data/expected_counts.json"]);
 }
 
 fn coords4(a: &Array2<i32>) -> Result<Vec<[i32; 4]>> {
@@ -107,7 +110,9 @@ fn check(dir: &Path, prefix: &str, stride: usize) -> Result<f32> {
 
 #[test]
 fn submanifold_k3_matches_spconv() -> Result<()> {
-    let Some(dir) = fixtures() else { return Ok(()) };
+    let Some(dir) = radarloc_fixtures::require("spconv") else {
+        return Ok(());
+    };
     let e = check(&dir, "subm_k3", 1)?;
     assert!(e <= 1e-4, "max abs error {e}");
     Ok(())
@@ -115,7 +120,9 @@ fn submanifold_k3_matches_spconv() -> Result<()> {
 
 #[test]
 fn strided_k2s2_matches_spconv() -> Result<()> {
-    let Some(dir) = fixtures() else { return Ok(()) };
+    let Some(dir) = radarloc_fixtures::require("spconv") else {
+        return Ok(());
+    };
     let e = check(&dir, "conv_k2s2", 2)?;
     assert!(e <= 1e-4, "max abs error {e}");
     Ok(())

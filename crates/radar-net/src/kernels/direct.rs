@@ -414,10 +414,13 @@ fn fwd_image_bf16(
     let tile = |t: usize, yt: &mut [f32]| {
         let wt = &wpk2[t * kd2 * CT..(t + 1) * kd2 * CT];
         for n0 in (0..f.npad).step_by(NT) {
-            // SAFETY: `bf16_available()` was checked by the caller; `pb` holds
+            // SAFETY: `bf16_available()` is asserted at the entry point; `pb` holds
             // `max(offs2) + npad + NT` elements (the pair channels' planes, then the slack
             // of `Flat::len`), `wt` holds `kd2 · CT`, and `yt` holds `CT · npad` with
             // `n0 + NT <= npad`.
+            debug_assert!(offs2.iter().all(|&o| o + n0 + NT <= pb.len()));
+            debug_assert!(wt.len() == offs2.len() * CT && n0 + NT <= f.npad);
+            debug_assert!(yt.len() >= (CT - 1) * f.npad + n0 + NT);
             #[cfg(target_arch = "x86_64")]
             unsafe {
                 fwd_tile_bf16(
@@ -451,6 +454,10 @@ pub(crate) fn fwd_into_bf16(
     out: &mut [f32],
     epi: &Epilogue<'_, f32>,
 ) {
+    assert!(
+        bf16_available(),
+        "the bf16 direct kernels need AVX-512F and AVX512_BF16"
+    );
     let f = Flat::new(g);
     let pair_geom = CylConvGeom {
         ci: g.ci.div_ceil(2),
@@ -497,9 +504,12 @@ fn fwd_image(
     let tile = |t: usize, yt: &mut [f32]| {
         let wt = &wpk[t * kd * CT..(t + 1) * kd * CT];
         for n0 in (0..f.npad).step_by(NT) {
-            // SAFETY: `available()` was checked by the caller; `ph` holds
+            // SAFETY: `available()` is asserted at the entry point; `ph` holds
             // `max(offs) + npad + NT` elements (see `Flat::len`), `wt` holds `kd · CT`,
             // and `yt` holds `CT · npad` with `n0 + NT <= npad`.
+            debug_assert!(offs.iter().all(|&o| o + n0 + NT <= ph.len()));
+            debug_assert!(wt.len() == offs.len() * CT && n0 + NT <= f.npad);
+            debug_assert!(yt.len() >= (CT - 1) * f.npad + n0 + NT);
             #[cfg(target_arch = "x86_64")]
             unsafe {
                 avx512::fwd_tile(
@@ -559,6 +569,7 @@ pub(crate) fn fwd_into(
     out: &mut [f32],
     epi: &Epilogue<'_, f32>,
 ) {
+    assert!(available(), "the direct kernels need AVX-512F");
     let f = Flat::new(g);
     let offs = f.offsets(g);
     let wpk = pack_weights(g.co, g.kdim(), w);
@@ -587,6 +598,7 @@ pub(crate) fn fwd(g: &CylConvGeom, x: &[f32], w: &[f32]) -> Vec<f32> {
 
 /// Backward-weight of a batch (f32, AVX-512): `dW = Σ_b dout_flat[b] · ph[b]ᵀ`.
 pub(crate) fn bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
+    assert!(available(), "the direct kernels need AVX-512F");
     let f = Flat::new(g);
     let offs = f.offsets(g);
     let kd = g.kdim();
@@ -625,10 +637,13 @@ pub(crate) fn bwd_weight(g: &CylConvGeom, x: &[f32], dout: &[f32]) -> Vec<f32> {
             let len = NB.min(f.npad - n0);
             for t in 0..tiles {
                 for q in 0..taps4 {
-                    // SAFETY: `available()` was checked by the caller; the reads
+                    // SAFETY: `available()` is asserted at the entry point; the reads
                     // `ph[o4[i] + n]` for `n < npad` stay inside `Flat::len`,
                     // `d[(t·CT + j)·npad + n]` inside `tiles · CT · npad`, and the
                     // accumulator block inside `accv`.
+                    debug_assert!(quad(q).iter().all(|&o| o + n0 + len <= ph.len()));
+                    debug_assert!((t * CT + CT - 1) * f.npad + n0 + len <= d.len());
+                    debug_assert!((t * taps4 + q + 1) * block <= accv.len());
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
                         avx512::bwdw_tile(
@@ -722,6 +737,7 @@ pub(crate) fn bwd_input_s2(
     ds: Option<(usize, &[f32], &[f32])>,
     dx: &mut [f32],
 ) {
+    assert!(available(), "the direct kernels need AVX-512F");
     debug_assert!(s2_applies(g));
     let (ho, wo, ci) = (g.ho, g.wo, g.ci);
     let cd = ds.map_or(0, |d| d.0);
@@ -807,10 +823,13 @@ pub(crate) fn bwd_input_s2(
                     let nt = offs.len();
                     let wt = &wpk[t * nt * CT..(t + 1) * nt * CT];
                     for n0 in (0..(rows * wq).div_ceil(NT) * NT).step_by(NT) {
-                        // SAFETY: `available()` was checked by the caller; every read
+                        // SAFETY: `available()` is asserted at the entry point; every read
                         // `d[off + n0 + 63]` stays below `(ch - 1)·plane + wq + 1 + npad
                         // < len`, `wt` holds `nt · CT` values and `y` `CT · npad` with
                         // `n0 + NT <= npad`.
+                        debug_assert!(offs.iter().all(|&o| o + n0 + NT <= d.len()));
+                        debug_assert!(wt.len() == nt * CT && n0 + NT <= npad);
+                        debug_assert!(y.len() >= (CT - 1) * npad + n0 + NT);
                         #[cfg(target_arch = "x86_64")]
                         unsafe {
                             avx512::fwd_tile(

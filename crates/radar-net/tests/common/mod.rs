@@ -3,24 +3,16 @@
 
 use anyhow::{Context, Result};
 use candle_core::{DType, Tensor};
-use std::path::PathBuf;
 
-/// `../shared/fixtures/torch` beside the repository, or `None` (with a printed message).
-pub fn torch_fixture(test: &str) -> Option<PathBuf> {
-    let dir = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/fixtures/torch"
-    ));
-    if dir.join("radarloc_random.safetensors").is_file() {
-        Some(dir)
-    } else {
-        eprintln!(
-            "{test}: skipped, fixture folder {} is absent",
-            dir.display()
-        );
-        None
-    }
-}
+/// The PyTorch reference files this crate's tests read, under `torch/` of the fixture
+/// folder (`radarloc_fixtures`).
+pub const TORCH_FILES: [&str; 5] = [
+    "torch/radarloc_random.pth",
+    "torch/radarloc_random.safetensors",
+    "torch/inputs.safetensors",
+    "torch/outputs.safetensors",
+    "torch/outputs_f64.safetensors",
+];
 
 /// `max |got - want| / max |want|` (both cast to f64).
 pub fn rel_to_max(got: &Tensor, want: &Tensor) -> Result<f64> {
