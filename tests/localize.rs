@@ -6,46 +6,16 @@
 
 use std::path::Path;
 
+use radarloc::experiments::config::ExperimentConfig;
 use radarloc::experiments::localize::{localize, LocalizeRequest};
 use radarloc::experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
-use radarloc::experiments::train_radar::{run, InputConfig, TrainRadarConfig, TrainRadarRequest};
-use radarloc::metric::BatchSamplerConfig;
-use radarloc::radar_net::RadarLocConfig;
+use radarloc::experiments::train_radar::{run, TrainRadarConfig, TrainRadarRequest};
 use radarloc::retrieval::QueryRotation;
 use radarloc::{AnnConfig, DatasetKind, Localizer, Map, MapIndex, MapSource};
 
-fn tiny_config() -> TrainRadarConfig {
-    let mut c = TrainRadarConfig {
-        model: RadarLocConfig {
-            planes: [8, 16, 16, 32],
-            conv0_channels: 8,
-            fpn_channels: 32,
-            ..RadarLocConfig::default()
-        },
-        input: InputConfig {
-            width: 64,
-            height: 32,
-            ..InputConfig::default()
-        },
-        ..TrainRadarConfig::default()
-    };
-    c.train.epochs = 1;
-    c.train.seed = 7;
-    c.train.progress = false;
-    c.train.sampler = BatchSamplerConfig {
-        batch_size: 8,
-        batch_size_limit: 8,
-        ..BatchSamplerConfig::default()
-    };
-    c.train.val_batch_size = 8;
-    c.train.val_max_batches = 1;
-    c.eval.batch_size = 16;
-    c.eval.rotated_queries = false;
-    c.prepare.tuples = radarloc::datasets::TupleConfig {
-        positive_radius_m: 2.0,
-        non_negative_radius_m: 5.0,
-    };
-    c
+fn tiny_config() -> anyhow::Result<TrainRadarConfig> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/radarloc-tiny.toml");
+    Ok(TrainRadarConfig::from_toml(&path)?)
 }
 
 fn error_of(result: radarloc::Result<impl std::fmt::Debug>) -> String {
@@ -79,7 +49,7 @@ fn localize_agrees_with_the_evaluation_and_bad_maps_fail_clearly() -> anyhow::Re
     ensure_synthetic(&synth, &data)?;
     let run_dir = tmp.path().join("run");
     let report = run(&TrainRadarRequest {
-        config: tiny_config(),
+        config: tiny_config()?,
         data_root: Some(data.clone()),
         repo_root: tmp.path().to_path_buf(),
         run_dir: Some(run_dir.clone()),

@@ -16,6 +16,7 @@ use super::config::{RadarModelKind, TrainRadarConfig};
 use super::input::{to_batch, InputSpec, RadarImages};
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
+use crate::progress::Progress;
 use crate::run_dir::{CONFIG_FILE, WEIGHTS_FILE};
 
 /// Training images whose local descriptors initialise the NetVLAD centroids.
@@ -164,6 +165,16 @@ impl RadarEncoder {
         images: &[PolarImage<u8>],
         batch_size: usize,
     ) -> Result<Vec<f32>> {
+        self.describe_prepared_with(images, batch_size, None)
+    }
+
+    /// [`RadarEncoder::describe_prepared`], counting the images done on `progress`.
+    pub fn describe_prepared_with(
+        &self,
+        images: &[PolarImage<u8>],
+        batch_size: usize,
+        mut progress: Option<&mut Progress>,
+    ) -> Result<Vec<f32>> {
         let mut out = Vec::with_capacity(images.len() * self.descriptor_dim());
         for chunk in images.chunks(batch_size.max(1)) {
             let inputs = chunk
@@ -171,6 +182,9 @@ impl RadarEncoder {
                 .map(|img| self.spec.eval_input(img))
                 .collect::<Result<Vec<_>>>()?;
             out.extend(self.describe(&inputs)?);
+            if let Some(p) = progress.as_deref_mut() {
+                p.inc(chunk.len());
+            }
         }
         Ok(out)
     }

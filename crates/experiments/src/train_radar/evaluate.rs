@@ -21,6 +21,7 @@ use super::config::{RadarEvalConfig, RadarModelKind};
 use super::encoder::RadarEncoder;
 use super::input::ScanImages;
 use crate::error::Result;
+use crate::progress::Progress;
 use crate::splits::positions;
 
 /// The raw azimuths of a radar scan (MulRan and RobotCar after padding).
@@ -128,22 +129,36 @@ pub(crate) fn evaluate_set(
     }
 
     // Learned models: map embedded once, each query variant once.
+    let images: usize = map.network.len()
+        + variants
+            .iter()
+            .map(|v| v.images.network.len())
+            .sum::<usize>();
+    let mut progress = Progress::new(
+        format!("embedding {dataset} {}", set.name),
+        images * learned.len(),
+        "scans",
+    );
     let mut tops = Vec::new();
     for model in learned {
         let dim = model.encoder.descriptor_dim();
         let index = DescriptorIndex::new(Descriptors::new(
             "map descriptors",
-            model
-                .encoder
-                .describe_prepared(&map.network, cfg.batch_size)?,
+            model.encoder.describe_prepared_with(
+                &map.network,
+                cfg.batch_size,
+                Some(&mut progress),
+            )?,
             dim,
         )?)?;
         for (k, v) in variants.iter().enumerate() {
             let q = Descriptors::new(
                 "query descriptors",
-                model
-                    .encoder
-                    .describe_prepared(&v.images.network, cfg.batch_size)?,
+                model.encoder.describe_prepared_with(
+                    &v.images.network,
+                    cfg.batch_size,
+                    Some(&mut progress),
+                )?,
                 dim,
             )?;
             report.push(
@@ -159,6 +174,7 @@ pub(crate) fn evaluate_set(
             }
         }
     }
+    progress.finish();
     log::info!(
         "evaluated {dataset} {} ({} map, {nq} queries) in {:.1} s",
         set.name,
