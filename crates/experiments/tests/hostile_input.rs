@@ -137,8 +137,10 @@ fn robotcar_scans_with_zero_or_decreasing_azimuth_times_fail_everywhere() {
         assert!(msg.contains(&bad.display().to_string()), "{what}: {msg}");
         assert!(msg.contains("azimuth"), "{what}: {msg}");
 
-        let mut config = PrepareConfig::default();
-        config.dataset = gps_config();
+        let config = PrepareConfig {
+            dataset: gps_config(),
+            ..PrepareConfig::default()
+        };
         let err = prepare(root.path(), DatasetKind::RobotCar, &config, None).unwrap_err();
         assert!(
             err.to_string().contains(&bad.display().to_string()),
@@ -228,13 +230,22 @@ fn an_nclt_layout_lidar_file_fails_list_readings() {
     );
 }
 
+/// `prepare` of a RobotCar root, its error as text (a thread's result).
+fn run_prepare(root: &Path, config: &PrepareConfig) -> Result<(), String> {
+    prepare(root, DatasetKind::RobotCar, config, None)
+        .map(drop)
+        .map_err(|e| e.to_string())
+}
+
 #[test]
 fn a_second_prepare_waits_for_the_first() {
     let root = tempfile::tempdir().unwrap();
     let trav = root.path().join("2019-01-15-13-06-37-radar-oxford-10k");
     write_robotcar(&trav, 3, good_time);
-    let mut config = PrepareConfig::default();
-    config.dataset = gps_config();
+    let config = PrepareConfig {
+        dataset: gps_config(),
+        ..PrepareConfig::default()
+    };
 
     // Hold the lock as a running prepare would.
     let lock_path = root.path().join("prepared/.lock");
@@ -244,7 +255,7 @@ fn a_second_prepare_waits_for_the_first() {
     let summary =
         prepared_dir(root.path(), DatasetKind::RobotCar, Sensor::Radar).join(SUMMARY_FILE);
     std::thread::scope(|s| {
-        let second = s.spawn(|| prepare(root.path(), DatasetKind::RobotCar, &config, None));
+        let second = s.spawn(|| run_prepare(root.path(), &config));
         std::thread::sleep(Duration::from_millis(1500));
         assert!(!second.is_finished(), "prepare did not wait for the lock");
         assert!(!summary.exists());
@@ -256,8 +267,8 @@ fn a_second_prepare_waits_for_the_first() {
     // Two at once on one root: both succeed and leave one consistent summary.
     std::fs::remove_file(&summary).unwrap();
     std::thread::scope(|s| {
-        let a = s.spawn(|| prepare(root.path(), DatasetKind::RobotCar, &config, None));
-        let b = s.spawn(|| prepare(root.path(), DatasetKind::RobotCar, &config, None));
+        let a = s.spawn(|| run_prepare(root.path(), &config));
+        let b = s.spawn(|| run_prepare(root.path(), &config));
         a.join().unwrap().unwrap();
         b.join().unwrap().unwrap();
     });

@@ -10,7 +10,7 @@ use radarloc_polar::write_gray_png_atomic;
 pub const T0_NS: i64 = 1_566_000_000_000_000_000;
 
 /// Centre of the first Sejong test region (UTM), from the paper.
-pub const SEJONG_C: (f64, f64) = (345_090.0743, 4_037_591.323);
+pub const SEJONG_C: (f64, f64) = (345_090.074_3, 4_037_591.323);
 
 /// A MulRan sequence (RadarLoc layout): `scans` raw polar scans (400 × 3360, a pattern
 /// that differs per scan) one second apart along +x from (`x0`, `y0`), `step` metres apart,
