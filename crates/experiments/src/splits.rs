@@ -243,7 +243,10 @@ mod tests {
         let set = validation_set(&s.val, EvalSetConfig::default())
             .unwrap()
             .unwrap();
-        assert!(set.map.iter().all(|r| r.sequence_dir == std::path::Path::new("A")));
+        assert!(set
+            .map
+            .iter()
+            .all(|r| r.sequence_dir == std::path::Path::new("A")));
         assert!(set.query.len() > 40, "{}", set.query.len());
         // No validation: everything trains.
         let none = split_validation(
