@@ -2,9 +2,13 @@
 //!
 //! A binary or test opts in with
 //!
-//! ```ignore
+//! ```
 //! #[global_allocator]
 //! static ALLOC: radarloc_fuzz::CountingAlloc = radarloc_fuzz::CountingAlloc;
+//! # fn main() {
+//! #     let (v, peak) = radarloc_fuzz::measure(1 << 20, "doc", 0, || vec![0u8; 4096]);
+//! #     assert!(peak >= 4096 && v.len() == 4096);
+//! # }
 //! ```
 //!
 //! (a global allocator can only be a `static`: the one process-wide item of the crate,
