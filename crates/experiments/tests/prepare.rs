@@ -8,8 +8,9 @@ use radarloc_experiments::prepare::{
     eval_set_path, load_eval_sets, prepare, train_tuples_path, PrepareConfig,
 };
 
-/// Sejong test region 1 centre (UTM), from the paper.
-const SEJONG_C: (f64, f64) = (345090.0743, 4037591.323);
+mod common;
+
+use common::{write_mulran_poses, SEJONG_C, T0_NS};
 
 fn write_png(path: &Path, width: u32, height: u32, f: impl Fn(u32, u32) -> u8) {
     let img = image::GrayImage::from_fn(width, height, |x, y| image::Luma([f(x, y)]));
@@ -19,17 +20,9 @@ fn write_png(path: &Path, width: u32, height: u32, f: impl Fn(u32, u32) -> u8) {
 /// A MulRan sequence: one scan per second along +x from `x0`, `step` metres apart, poses at
 /// 10 Hz; scan k has a bright ring at range row 100 + 10·k.
 fn write_mulran(dir: &Path, x0: f64, y0: f64, step: f64, scans: usize) {
-    std::fs::create_dir_all(dir.join("polar")).unwrap();
-    let t0: i64 = 1_566_000_000_000_000_000;
-    let mut poses = String::new();
-    for i in 0..scans * 10 {
-        let t = t0 + i as i64 * 100_000_000;
-        let x = x0 + step * i as f64 / 10.0;
-        poses += &format!("{t},1,0,0,{x:.4},0,1,0,{y0:.4},0,0,1,0\n");
-    }
-    std::fs::write(dir.join("global_pose.csv"), poses).unwrap();
+    write_mulran_poses(dir, x0, y0, step, scans);
     for k in 0..scans {
-        let t = t0 + k as i64 * 1_000_000_000;
+        let t = T0_NS + k as i64 * 1_000_000_000;
         let ring = 100 + 10 * k as u32;
         write_png(&dir.join(format!("polar/{t}.png")), 400, 3360, |_, r| {
             if r.abs_diff(ring) < 4 {
@@ -81,7 +74,7 @@ fn mulran_prepare_writes_images_tuples_and_eval_sets() {
     assert_eq!(kaist.test_readings, 6);
 
     // Downsampled images: 384 × 128 and 120 × 40, ring moved to row ≈ (100 + 10k)·128/3360.
-    let t5 = 1_566_000_000_000_000_000i64 + 5_000_000_000;
+    let t5 = T0_NS + 5_000_000_000;
     let big = image::open(root.join(format!("Sejong01/polar_384_128/{t5}.png")))
         .unwrap()
         .to_luma8();
