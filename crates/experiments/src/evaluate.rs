@@ -21,6 +21,7 @@ use radarloc_retrieval::{
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
 use crate::prepare::{load_eval_sets, prepare};
+use crate::progress::Progress;
 use crate::report::{recall_markdown_table, recall_table, write_hit_map, write_report_files};
 use crate::report::{HitMap, Recall1};
 use crate::run_dir::CONFIG_FILE;
@@ -220,8 +221,28 @@ fn evaluate_lidar(req: &EvaluateRequest, out: PathBuf) -> Result<EvaluateReport>
     let mut speed = crate::train_lidar::SpeedAcc::default();
     for set in &sets {
         let dim = encoder.model().descriptor_dim();
-        let map_d = crate::train_lidar::descriptors(&encoder, &set.map, None, &cfg, &mut speed)?;
-        let q_d = crate::train_lidar::descriptors(&encoder, &set.query, None, &cfg, &mut speed)?;
+        let mut progress = Progress::new(
+            format!("embedding LiDAR {}", set.name),
+            set.map.len() + set.query.len(),
+            "scans",
+        );
+        let map_d = crate::train_lidar::descriptors(
+            &encoder,
+            &set.map,
+            None,
+            &cfg,
+            &mut speed,
+            Some(&mut progress),
+        )?;
+        let q_d = crate::train_lidar::descriptors(
+            &encoder,
+            &set.query,
+            None,
+            &cfg,
+            &mut speed,
+            Some(&mut progress),
+        )?;
+        progress.finish();
         let eval = RecallEvaluator::new(
             &positions(&set.map),
             &positions(&set.query),

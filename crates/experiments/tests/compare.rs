@@ -3,7 +3,11 @@
 //! plots; then the same comparison from the saved weights gives the same table.
 
 use radarloc_datasets::TupleConfig;
-use radarloc_experiments::compare::{run, table3_markdown, CompareConfig, CompareRequest};
+use std::path::Path;
+
+use radarloc_experiments::compare::{
+    run, run_compare_seeds, table3_markdown, CompareConfig, CompareRequest,
+};
 use radarloc_experiments::config::ExperimentConfig;
 use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, SynthConfig};
 use radarloc_experiments::train_lidar::TrainLidarConfig;
@@ -75,6 +79,19 @@ fn tiny_config() -> CompareConfig {
     }
 }
 
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dst = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), dst).unwrap();
+        }
+    }
+}
+
 #[test]
 fn compare_trains_both_then_reloads_the_same_table() {
     let tmp = tempfile::tempdir().unwrap();
@@ -128,9 +145,83 @@ fn compare_trains_both_then_reloads_the_same_table() {
         assert!((0.0..=1.0).contains(&a) && b >= a, "{e:?}");
         assert!(e.map_scans > 0 && e.query_scans > 0, "{e:?}");
     }
+    // Both models on their validation stretches of the training region.
+    let val: Vec<(&str, &str)> = report
+        .validation
+        .iter()
+        .map(|e| (e.set.as_str(), e.method.as_str()))
+        .collect();
+    assert_eq!(
+        val,
+        vec![
+            ("validation", "RadarLoc"),
+            ("validation", "MinkLoc"),
+            ("validation", "Ring key")
+        ]
+    );
     let md = std::fs::read_to_string(first_dir.join("report.md")).unwrap();
     assert!(md.contains(&table3_markdown(&report.table)), "{md}");
+    assert!(md.contains(&table3_markdown(&report.validation)), "{md}");
     assert!(md.contains("| MinkLoc (subsampled) |"), "{md}");
+
+    // Interrupted before its report: run again into the same folder, both runs resume from
+    // their (here finished) checkpoints instead of being refused, and nothing is retrained.
+    let resumed_dir = tmp.path().join("cmp-resumed");
+    copy_dir(&first_dir, &resumed_dir);
+    std::fs::remove_file(resumed_dir.join("report.json")).unwrap();
+    let metrics = std::fs::read_to_string(resumed_dir.join("lidar/metrics.jsonl")).unwrap();
+    let resumed = run(&CompareRequest {
+        run_dir: Some(resumed_dir.clone()),
+        ..req.clone()
+    })
+    .unwrap();
+    assert_eq!(
+        std::fs::read_to_string(resumed_dir.join("lidar/metrics.jsonl")).unwrap(),
+        metrics
+    );
+    for (a, b) in report.table.iter().zip(&resumed.table) {
+        assert_eq!((a.at_5m, a.at_10m), (b.at_5m, b.at_10m), "{a:?}");
+    }
+
+    // Seeds: a finished seed folder is reused as it is, the others are trained with their
+    // seed; the summary has every validation and Table 3 cell once per seed.
+    let seeds_dir = tmp.path().join("seeds");
+    copy_dir(&first_dir, &seeds_dir.join("seed-0"));
+    let summary = run_compare_seeds(
+        &CompareRequest {
+            run_dir: Some(seeds_dir.clone()),
+            ..req.clone()
+        },
+        &[0, 1],
+    )
+    .unwrap();
+    assert_eq!(summary.seeds, vec![0, 1]);
+    assert_eq!(
+        summary.cells.len(),
+        report.validation.len() + report.table.len()
+    );
+    for (c, e) in summary
+        .cells
+        .iter()
+        .zip(report.validation.iter().chain(&report.table))
+    {
+        assert_eq!(
+            (c.set.as_str(), c.method.as_str()),
+            (e.set.as_str(), e.method.as_str())
+        );
+        assert_eq!(c.at_5m.len(), 2);
+        assert_eq!(c.at_5m[0], e.at_5m.unwrap(), "{c:?}");
+        assert!((0.0..=1.0).contains(&c.at_5m[1]), "{c:?}");
+    }
+    let seed1 = CompareConfig::from_toml(&seeds_dir.join("seed-1/config.toml")).unwrap();
+    assert_eq!((seed1.radar.train.seed, seed1.lidar.train.seed), (1, 1));
+    assert!(seeds_dir.join("seed-1/lidar/weights.safetensors").is_file());
+    let md = std::fs::read_to_string(seeds_dir.join("summary.md")).unwrap();
+    assert!(
+        md.starts_with("# compare-radar-lidar over seeds 0, 1"),
+        "{md}"
+    );
+    assert!(seeds_dir.join("summary.json").is_file());
 
     // From the saved weights: nothing trained, the same table.
     let second_dir = tmp.path().join("cmp2");

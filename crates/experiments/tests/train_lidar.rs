@@ -134,6 +134,7 @@ fn train_lidar_runs_end_to_end_and_resumes() {
             query: 12,
         }],
         unseen_root: None,
+        validation_only: false,
     };
     let report = run(&req).unwrap();
     assert_eq!(report.epochs, 2);
@@ -204,6 +205,25 @@ fn train_lidar_runs_end_to_end_and_resumes() {
     // A fresh run into the same folder is refused.
     let err = run(&req).unwrap_err().to_string();
     assert!(err.contains("--resume"), "{err}");
+
+    // Validation only (for choosing settings): the validation stretch is evaluated, no
+    // evaluation set is, even though the root has one.
+    let val_dir = tmp.path().join("validation-only");
+    let val = run(&TrainLidarRequest {
+        run_dir: Some(val_dir.clone()),
+        subsample: Vec::new(),
+        validation_only: true,
+        ..req.clone()
+    })
+    .unwrap();
+    assert!(val.sets.is_empty() && val.recall_at_1.is_empty(), "{val:?}");
+    let v = val.validation.as_ref().expect("a validation report");
+    assert_eq!(v.methods[0].method, METHOD);
+    let md = std::fs::read_to_string(val_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("Validation stretch") && !md.contains("sejong"),
+        "{md}"
+    );
 }
 
 #[test]
@@ -241,6 +261,7 @@ fn missing_lidar_data_is_a_clear_error() {
         resume: None,
         subsample: Vec::new(),
         unseen_root: None,
+        validation_only: false,
     })
     .unwrap_err()
     .to_string();

@@ -45,7 +45,7 @@ pub struct AnnConfig {
 
 impl Default for AnnConfig {
     /// `ef_construction` 100, `ef_search` 128: recall@1 against exact search ≥ 0.99 on
-    /// the benchmark's 10⁶ synthetic descriptors (`benches/ann.rs`).
+    /// the benchmark's 10⁵ synthetic descriptors (`benches/ann.rs`).
     fn default() -> Self {
         Self {
             ef_construction: 100,

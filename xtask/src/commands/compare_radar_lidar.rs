@@ -32,9 +32,18 @@ pub struct Args {
     /// LiDAR training epochs (overrides the config).
     #[arg(long)]
     lidar_epochs: Option<usize>,
-    /// Run folder (default runs/<UTC time>-compare).
+    /// Run folder (default runs/<UTC time>-compare; with --seeds
+    /// runs/<UTC time>-compare-seeds). Run again into the same folder, an interrupted
+    /// comparison resumes its runs.
     #[arg(long)]
     run_dir: Option<PathBuf>,
+    /// Seed of the weights, sampler and augmentation of both models.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// One comparison per seed (e.g. `--seeds 0,1,2`) in <run-dir>/seed-<s>, and
+    /// summary.json / summary.md with the mean and spread of every Recall@1 cell.
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["seed", "radar_weights", "lidar_weights"])]
+    seeds: Vec<u64>,
     /// Hide the progress bars.
     #[arg(long)]
     quiet: bool,
@@ -50,6 +59,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         radar_epochs: args.radar_epochs,
         lidar_epochs: args.lidar_epochs,
         run_dir: args.run_dir,
+        seed: args.seed,
+        seeds: args.seeds,
         quiet: args.quiet,
     };
     print!("{}", compare_command(&options, &super::repo_root())?);

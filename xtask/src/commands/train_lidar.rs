@@ -32,6 +32,10 @@ pub struct Args {
     /// Seed of the weights, sampler and augmentation.
     #[arg(long)]
     seed: Option<u64>,
+    /// Train and report Recall on the validation stretch only, reading no evaluation set
+    /// (for choosing settings).
+    #[arg(long)]
+    validation_only: bool,
     /// Hide the progress bars.
     #[arg(long)]
     quiet: bool,
@@ -46,6 +50,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         resume: args.resume,
         run_dir: args.run_dir,
         seed: args.seed,
+        validation_only: args.validation_only,
         quiet: args.quiet,
     };
     print!("{}", train_lidar_command(&options, &super::repo_root())?);

@@ -18,6 +18,7 @@ use super::clouds::load_voxels;
 use super::config::TrainLidarConfig;
 use crate::config::ExperimentConfig;
 use crate::error::{ExperimentError, Result};
+use crate::progress::Progress;
 use crate::run_dir::{load_checkpoint, CHECKPOINT_FILE, CONFIG_FILE};
 
 /// MinkLoc behind the trainer's encoder trait.
@@ -130,13 +131,15 @@ impl SpeedAcc {
     }
 }
 
-/// Descriptors of readings (eval mode), each rotated about z by its angle (radians).
+/// Descriptors of readings (eval mode), each rotated about z by its angle (radians),
+/// advancing `progress` by one per scan.
 pub(crate) fn descriptors(
     enc: &LidarEncoder,
     readings: &[Reading],
     angles: Option<&[f32]>,
     cfg: &TrainLidarConfig,
     speed: &mut SpeedAcc,
+    mut progress: Option<&mut Progress>,
 ) -> Result<Vec<f32>> {
     let mut out = Vec::with_capacity(readings.len() * enc.model.descriptor_dim());
     let idx: Vec<usize> = (0..readings.len()).collect();
@@ -155,6 +158,9 @@ pub(crate) fn descriptors(
         speed.network_s += t.elapsed().as_secs_f64();
         speed.scans += clouds.len();
         speed.voxels += clouds.iter().map(VoxelCloud::len).sum::<usize>();
+        if let Some(p) = progress.as_deref_mut() {
+            p.inc(clouds.len());
+        }
     }
     Ok(out)
 }

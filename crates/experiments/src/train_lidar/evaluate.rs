@@ -16,6 +16,7 @@ use radarloc_retrieval::{
 use super::config::TrainLidarConfig;
 use super::encoder::{descriptors, LidarEncoder, SpeedAcc};
 use crate::error::{ExperimentError, Result};
+use crate::progress::Progress;
 use crate::splits::positions;
 
 /// Method name of the LiDAR model in reports.
@@ -63,8 +64,11 @@ pub(crate) fn evaluate_set(
     let rc = &cfg.eval.recall;
     let kind = DatasetKind::Mulran.name();
     let dim = enc.model().descriptor_dim();
-    let map_d = descriptors(enc, &set.map, None, cfg, speed)?;
-    let q_d = descriptors(enc, &set.query, None, cfg, speed)?;
+    let scans = set.map.len() * (1 + usize::from(cfg.eval.half_turn_map))
+        + set.query.len() * (1 + usize::from(cfg.eval.rotated_queries));
+    let mut progress = Progress::new(format!("embedding LiDAR {}", set.name), scans, "scans");
+    let map_d = descriptors(enc, &set.map, None, cfg, speed, Some(&mut progress))?;
+    let q_d = descriptors(enc, &set.query, None, cfg, speed, Some(&mut progress))?;
     let eval = RecallEvaluator::new(&positions(&set.map), &positions(&set.query), rc.clone())?;
     let mut report =
         EvaluationReport::new(kind, &set.name, set.map.len(), set.query.len(), rc.clone());
@@ -82,7 +86,14 @@ pub(crate) fn evaluate_set(
         let angles: Vec<f32> = (0..set.query.len())
             .map(|_| rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
             .collect();
-        let rotated = descriptors(enc, &set.query, Some(&angles), cfg, speed)?;
+        let rotated = descriptors(
+            enc,
+            &set.query,
+            Some(&angles),
+            cfg,
+            speed,
+            Some(&mut progress),
+        )?;
         report.push(
             METHOD,
             QueryRotation::Random,
@@ -96,6 +107,7 @@ pub(crate) fn evaluate_set(
             Some(&vec![std::f32::consts::PI; set.map.len()]),
             cfg,
             speed,
+            Some(&mut progress),
         )?;
         let ranks = half_turn_rankings(&map_d, &turned, &q_d, dim, rc.max_n)?;
         report.push(
@@ -107,6 +119,7 @@ pub(crate) fn evaluate_set(
     } else {
         None
     };
+    progress.finish();
     let mut out = vec![report];
     if let Some(spec) = subsample {
         let mk = even_subsample(set.map.len(), spec.map);

@@ -80,6 +80,8 @@ pub struct TrainLidarRequest {
     /// A data root evaluated as the unseen column group after training (`None`: the
     /// synthetic default's `[synthetic] unseen_seed` world when no data root is given).
     pub unseen_root: Option<PathBuf>,
+    /// Stop after the validation Recall: no evaluation set is read (for choosing settings).
+    pub validation_only: bool,
 }
 
 /// What a run did (also `report.json`).
@@ -186,11 +188,16 @@ pub fn run(req: &TrainLidarRequest) -> Result<TrainLidarReport> {
     let mut seconds_eval = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
     let unseen_root = match (&req.unseen_root, &req.data_root) {
+        _ if req.validation_only => None,
         (Some(r), _) => Some(r.clone()),
         (None, None) => unseen_lidar_world(cfg, &req.repo_root)?,
         (None, Some(_)) => None,
     };
-    let mut sets = load_lidar_sets(&data_root, cfg)?;
+    let mut sets = if req.validation_only {
+        Vec::new()
+    } else {
+        load_lidar_sets(&data_root, cfg)?
+    };
     if let Some(root) = &unseen_root {
         sets.extend(unseen_lidar_sets(root, cfg)?);
     }

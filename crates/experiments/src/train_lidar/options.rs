@@ -26,6 +26,8 @@ pub struct TrainLidarOptions {
     pub run_dir: Option<PathBuf>,
     /// `--seed`.
     pub seed: Option<u64>,
+    /// `--validation-only`: train and report the validation Recall, read no evaluation set.
+    pub validation_only: bool,
     /// `--quiet`.
     pub quiet: bool,
 }
@@ -64,6 +66,7 @@ pub fn train_lidar_command(o: &TrainLidarOptions, repo_root: &Path) -> Result<St
         resume: o.resume.clone(),
         subsample: Vec::new(),
         unseen_root: None,
+        validation_only: o.validation_only,
     })?;
     let mut out = String::new();
     if let Some(v) = &report.validation {

@@ -5,7 +5,10 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::{run, run_seeds, RadarModelKind, TrainRadarConfig, TrainRadarRequest, BASELINE_DIR};
+use super::{
+    run, run_seeds, summary_console, RadarModelKind, TrainRadarConfig, TrainRadarRequest,
+    BASELINE_DIR,
+};
 use crate::config::{ConfigSource, RADARLOC_SYNTHETIC, VGG_SYNTHETIC};
 use crate::error::{ExperimentError, Result};
 use crate::report::recall_console_table;
@@ -108,27 +111,8 @@ pub fn train_radar_command(o: &TrainRadarOptions, repo_root: &Path) -> Result<St
     let mut out = String::new();
     if !o.seeds.is_empty() {
         let s = run_seeds(&req, &o.seeds)?;
-        let _ = writeln!(
-            out,
-            "{:<20} {:<36} {:>16} {:>16}",
-            "set", "method", "R@1 5 m", "R@1 10 m"
-        );
-        for c in &s.cells {
-            let _ = writeln!(
-                out,
-                "{:<20} {:<36} {:>16} {:>16}",
-                c.set,
-                c.method,
-                c.fmt_5m(),
-                c.fmt_10m()
-            );
-        }
-        let _ = writeln!(
-            out,
-            "mean ± sample standard deviation over seeds {:?}; runs and summary.md in {}",
-            s.seeds,
-            s.dir.display()
-        );
+        out.push_str(&summary_console(&s));
+        let _ = writeln!(out, "runs and summary.md in {}", s.dir.display());
         return Ok(out);
     }
     let report = run(&req)?;

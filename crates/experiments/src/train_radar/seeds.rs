@@ -114,9 +114,14 @@ pub fn summarise(reports: &[TrainRadarReport]) -> Result<Vec<SeedSummary>> {
 
 /// The summary as markdown: one row per set and method, mean ± std (min–max) per radius.
 pub fn summary_markdown(s: &SeedsReport) -> String {
+    seeds_markdown("train-radar", s)
+}
+
+/// [`summary_markdown`] under the title of `command`.
+pub fn seeds_markdown(command: &str, s: &SeedsReport) -> String {
     let seeds: Vec<String> = s.seeds.iter().map(u64::to_string).collect();
     let mut md = format!(
-        "# train-radar over seeds {}\n\nRecall@1, mean ± sample standard deviation (min–max) over the seeds.\n\n\
+        "# {command} over seeds {}\n\nRecall@1, mean ± sample standard deviation (min–max) over the seeds.\n\n\
          | set | method | 5 m | 10 m |\n|---|---|---:|---:|\n",
         seeds.join(", ")
     );
@@ -132,6 +137,32 @@ pub fn summary_markdown(s: &SeedsReport) -> String {
         ));
     }
     md
+}
+
+/// The summary as console lines: one per set and method, mean ± std per radius, and the
+/// seeds.
+pub fn summary_console(s: &SeedsReport) -> String {
+    use std::fmt::Write as _;
+    let mut out = format!(
+        "{:<20} {:<36} {:>16} {:>16}\n",
+        "set", "method", "R@1 5 m", "R@1 10 m"
+    );
+    for c in &s.cells {
+        let _ = writeln!(
+            out,
+            "{:<20} {:<36} {:>16} {:>16}",
+            c.set,
+            c.method,
+            c.fmt_5m(),
+            c.fmt_10m()
+        );
+    }
+    let _ = writeln!(
+        out,
+        "mean ± sample standard deviation over seeds {:?}",
+        s.seeds
+    );
+    out
 }
 
 /// Trains and evaluates one run per seed into `<run_dir>/seed-<s>` (default run folder

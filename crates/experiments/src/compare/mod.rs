@@ -19,7 +19,13 @@
 //! `--radar-weights` / `--lidar-weights` take a run folder of `train-radar` /
 //! `train-lidar` (or its `checkpoint.safetensors`): the checkpoint is copied into the
 //! compare run and evaluated without further training, with the model settings of that
-//! run's `config.toml` when present.
+//! run's `config.toml` when present. A comparison interrupted before its `report.json`
+//! resumes its `radar/` and `lidar/` runs from their checkpoints when run again into the
+//! same folder. `--seeds` makes one comparison per seed ([`seeds`]).
+
+mod seeds;
+
+pub use seeds::run_compare_seeds;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -140,6 +146,10 @@ pub struct CompareReport {
     pub lidar_timings: LidarTimings,
     /// Table 3 (one entry per set and method, no rotation).
     pub table: Vec<Table3Entry>,
+    /// RadarLoc, Ring key and MinkLoc on their validation stretches (set `validation`; the
+    /// radar and the LiDAR stretch cover the same part of the training road).
+    #[serde(default)]
+    pub validation: Vec<Table3Entry>,
 }
 
 /// Resolves `--*-weights`: the checkpoint file and the run's config file, if any.
@@ -229,6 +239,9 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         }
         radar_cfg.train.epochs = adopt_checkpoint(&ck, &radar_dir)?;
         radar_resume = Some(radar_dir.clone());
+    } else if radar_dir.join(train_radar::CHECKPOINT_FILE).is_file() {
+        log::info!("compare: resuming the radar run in {}", radar_dir.display());
+        radar_resume = Some(radar_dir.clone());
     }
     log::info!("compare: radar run in {}", radar_dir.display());
     let radar = train_radar::run(&TrainRadarRequest {
@@ -266,6 +279,9 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         }
         lidar_cfg.train.epochs = adopt_checkpoint(&ck, &lidar_dir)?;
         lidar_resume = Some(lidar_dir.clone());
+    } else if lidar_dir.join(train_radar::CHECKPOINT_FILE).is_file() {
+        log::info!("compare: resuming the LiDAR run in {}", lidar_dir.display());
+        lidar_resume = Some(lidar_dir.clone());
     }
     let subsample: Vec<SubsampleSpec> = radar_sets
         .iter()
@@ -284,9 +300,11 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         resume: lidar_resume,
         subsample,
         unseen_root,
+        validation_only: false,
     })?;
 
     let table = table3(&radar_sets, &lidar.sets);
+    let validation = validation_rows(radar.validation.as_ref(), lidar.validation.as_ref());
     let report = CompareReport {
         run_dir: run_dir.clone(),
         data_root: data_root.clone(),
@@ -310,6 +328,7 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         },
         lidar_timings: lidar.timings,
         table,
+        validation,
     };
     write_outputs(&run_dir, &report, &radar_sets, &lidar.sets, cfg)?;
     Ok(report)
@@ -331,6 +350,26 @@ fn entry(s: &EvaluationReport, set: &str, m: &MethodEvaluation, sensor: &str) ->
         at_5m: m.result.recall_at(5.0, 1),
         at_10m: m.result.recall_at(10.0, 1),
     }
+}
+
+/// The validation rows: RadarLoc and Ring key on the radar validation stretch, MinkLoc on
+/// the LiDAR one, with the queries as recorded (set `validation`).
+pub fn validation_rows(
+    radar: Option<&EvaluationReport>,
+    lidar: Option<&EvaluationReport>,
+) -> Vec<Table3Entry> {
+    const SET: &str = "validation";
+    let mut out = Vec::new();
+    if let Some(r) = radar {
+        out.extend(plain(r, RADAR_METHOD).map(|m| entry(r, SET, m, "radar")));
+    }
+    if let Some(l) = lidar {
+        out.extend(plain(l, train_lidar::METHOD).map(|m| entry(l, SET, m, "lidar")));
+    }
+    if let Some(r) = radar {
+        out.extend(plain(r, RING_KEY).map(|m| entry(r, SET, m, "radar")));
+    }
+    out
 }
 
 /// Table 3 entries: per radar set, RadarLoc, MinkLoc, MinkLoc subsampled (and Ring key on
@@ -426,6 +465,11 @@ fn write_outputs(
         },
         report.seconds_total
     ));
+    if !report.validation.is_empty() {
+        md.push_str("## Validation stretch (training region)\n\n");
+        md.push_str(&table3_markdown(&report.validation));
+        md.push('\n');
+    }
     md.push_str("## Recall@1 (Table 3 layout; Ring key on radar for reference)\n\n");
     md.push_str(&table3_markdown(&report.table));
     md.push_str("\n## Scans per evaluation set (map / evaluated queries)\n\n");
@@ -500,6 +544,10 @@ pub struct CompareOptions {
     pub lidar_epochs: Option<usize>,
     /// `--run-dir`.
     pub run_dir: Option<PathBuf>,
+    /// `--seed`: the seed of both models' weights, sampler and augmentation.
+    pub seed: Option<u64>,
+    /// `--seeds`: one comparison per seed, and a summary.
+    pub seeds: Vec<u64>,
     /// `--quiet`.
     pub quiet: bool,
 }
@@ -521,6 +569,10 @@ pub fn resolve_compare_config(o: &CompareOptions, repo_root: &Path) -> Result<Co
     if let Some(e) = o.lidar_epochs {
         config.lidar.train.epochs = e;
     }
+    if let Some(s) = o.seed {
+        config.radar.train.seed = s;
+        config.lidar.train.seed = s;
+    }
     if o.quiet {
         config.radar.train.progress = false;
         config.lidar.train.progress = false;
@@ -531,15 +583,28 @@ pub fn resolve_compare_config(o: &CompareOptions, repo_root: &Path) -> Result<Co
 /// Runs `compare-radar-lidar` as the options say and returns what the command prints.
 pub fn compare_command(o: &CompareOptions, repo_root: &Path) -> Result<String> {
     use std::fmt::Write as _;
-    let report = run(&CompareRequest {
+    let req = CompareRequest {
         config: resolve_compare_config(o, repo_root)?,
         data_root: o.data_root.clone(),
         repo_root: repo_root.to_path_buf(),
         run_dir: o.run_dir.clone(),
         radar_weights: o.radar_weights.clone(),
         lidar_weights: o.lidar_weights.clone(),
-    })?;
-    let mut out = String::from("Recall@1 (Table 3 layout; Ring key on radar for reference)\n\n");
+    };
+    if !o.seeds.is_empty() {
+        let summary = run_compare_seeds(&req, &o.seeds)?;
+        let mut out = train_radar::summary_console(&summary);
+        let _ = writeln!(out, "summary in {}", summary.dir.display());
+        return Ok(out);
+    }
+    let report = run(&req)?;
+    let mut out = String::new();
+    if !report.validation.is_empty() {
+        out.push_str("Recall@1 on the validation stretch (training region)\n\n");
+        out.push_str(&table3_markdown(&report.validation));
+        out.push('\n');
+    }
+    out.push_str("Recall@1 (Table 3 layout; Ring key on radar for reference)\n\n");
     out.push_str(&table3_markdown(&report.table));
     out.push('\n');
     for e in &report.table {
