@@ -3,12 +3,11 @@
 //! cell of Table 3 and of the validation rows over the seeds: mean, sample standard
 //! deviation, minimum and maximum (`summary.json`, `summary.md`).
 
-use std::path::Path;
-
 use super::{run, CompareReport, CompareRequest, Table3Entry};
 use crate::error::{ExperimentError, Result};
-use crate::run_dir::{choose_run_dir, write_atomic};
-use crate::train_radar::{seeds_markdown, SeedSummary, SeedsReport};
+use crate::run_dir::choose_run_dir;
+use crate::train_radar::seeds::{per_seed, write_summary};
+use crate::train_radar::{SeedSummary, SeedsReport};
 
 /// The summary cells of the comparisons' reports: the validation rows, then Table 3 (every
 /// report must have the same rows, in the same order).
@@ -56,50 +55,26 @@ pub fn summarise_compare(reports: &[CompareReport]) -> Result<Vec<SeedSummary>> 
 /// whose folder holds a finished comparison (`report.json`) is not run again; an interrupted
 /// one resumes its runs.
 pub fn run_compare_seeds(req: &CompareRequest, seeds: &[u64]) -> Result<SeedsReport> {
-    if seeds.is_empty() {
-        return Err(ExperimentError::Shape("--seeds: no seed given".into()));
-    }
     let dir = choose_run_dir(
         None,
         req.run_dir.as_deref(),
         &req.repo_root,
         "-compare-seeds",
     );
-    std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
-    let mut reports = Vec::new();
-    for &seed in seeds {
-        let seed_dir = dir.join(format!("seed-{seed}"));
-        let done = seed_dir.join("report.json");
-        let report = if done.is_file() {
-            read_report(&done)?
-        } else {
-            let mut r = req.clone();
-            r.config.radar.train.seed = seed;
-            r.config.lidar.train.seed = seed;
-            r.run_dir = Some(seed_dir.clone());
-            log::info!("compare: seed {seed} in {}", seed_dir.display());
-            run(&r)?
-        };
-        reports.push(report);
-    }
+    let reports = per_seed(&dir, seeds, |seed, seed_dir| {
+        let mut r = req.clone();
+        r.config.radar.train.seed = seed;
+        r.config.lidar.train.seed = seed;
+        r.run_dir = Some(seed_dir.to_path_buf());
+        log::info!("compare: seed {seed} in {}", seed_dir.display());
+        run(&r)
+    })?;
     let summary = SeedsReport {
         dir: dir.clone(),
         seeds: seeds.to_vec(),
         runs: reports.iter().map(|r| r.run_dir.clone()).collect(),
         cells: summarise_compare(&reports)?,
     };
-    crate::prepare::write_json_atomic(&dir.join("summary.json"), &summary)?;
-    write_atomic(
-        &dir.join("summary.md"),
-        seeds_markdown("compare-radar-lidar", &summary).as_bytes(),
-    )?;
+    write_summary(&summary, "compare-radar-lidar")?;
     Ok(summary)
-}
-
-fn read_report(path: &Path) -> Result<CompareReport> {
-    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| ExperimentError::Json {
-        path: path.to_path_buf(),
-        source: e,
-    })
 }

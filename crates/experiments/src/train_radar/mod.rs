@@ -37,7 +37,7 @@ mod encoder;
 pub(crate) mod evaluate;
 pub(crate) mod input;
 mod options;
-mod seeds;
+pub(crate) mod seeds;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use super::{run, TrainRadarReport, TrainRadarRequest};
@@ -112,12 +113,8 @@ pub fn summarise(reports: &[TrainRadarReport]) -> Result<Vec<SeedSummary>> {
     Ok(cells)
 }
 
-/// The summary as markdown: one row per set and method, mean ± std (min–max) per radius.
-pub fn summary_markdown(s: &SeedsReport) -> String {
-    seeds_markdown("train-radar", s)
-}
-
-/// [`summary_markdown`] under the title of `command`.
+/// The summary as markdown under the title of `command`: one row per set and method,
+/// mean ± std (min–max) per radius.
 pub fn seeds_markdown(command: &str, s: &SeedsReport) -> String {
     let seeds: Vec<String> = s.seeds.iter().map(u64::to_string).collect();
     let mut md = format!(
@@ -169,45 +166,63 @@ pub fn summary_console(s: &SeedsReport) -> String {
 /// `runs/<UTC time>-seeds`) and writes `summary.json` and `summary.md` there. A seed whose
 /// folder already holds a finished run (`report.json`) is not run again.
 pub fn run_seeds(req: &TrainRadarRequest, seeds: &[u64]) -> Result<SeedsReport> {
-    if seeds.is_empty() {
-        return Err(ExperimentError::Shape("--seeds: no seed given".into()));
-    }
     let dir = choose_run_dir(None, req.run_dir.as_deref(), &req.repo_root, "-seeds");
-    std::fs::create_dir_all(&dir).map_err(|e| ExperimentError::io(&dir, e))?;
-    let mut reports = Vec::new();
-    for &seed in seeds {
-        let seed_dir = dir.join(format!("seed-{seed}"));
-        let done = seed_dir.join("report.json");
-        let report = if done.is_file() {
-            read_report(&done)?
-        } else {
-            let mut r = req.clone();
-            r.config.train.seed = seed;
-            r.run_dir = Some(seed_dir.clone());
-            r.resume = seed_dir
-                .join(crate::run_dir::CHECKPOINT_FILE)
-                .is_file()
-                .then(|| seed_dir.clone());
-            log::info!("train-radar: seed {seed} in {}", seed_dir.display());
-            run(&r)?
-        };
-        reports.push(report);
-    }
+    let reports = per_seed(&dir, seeds, |seed, seed_dir| {
+        let mut r = req.clone();
+        r.config.train.seed = seed;
+        r.run_dir = Some(seed_dir.to_path_buf());
+        r.resume = seed_dir
+            .join(crate::run_dir::CHECKPOINT_FILE)
+            .is_file()
+            .then(|| seed_dir.to_path_buf());
+        log::info!("train-radar: seed {seed} in {}", seed_dir.display());
+        run(&r)
+    })?;
     let summary = SeedsReport {
         dir: dir.clone(),
         seeds: seeds.to_vec(),
         runs: reports.iter().map(|r| r.run_dir.clone()).collect(),
         cells: summarise(&reports)?,
     };
-    crate::prepare::write_json_atomic(&dir.join("summary.json"), &summary)?;
-    write_atomic(
-        &dir.join("summary.md"),
-        summary_markdown(&summary).as_bytes(),
-    )?;
+    write_summary(&summary, "train-radar")?;
     Ok(summary)
 }
 
-fn read_report(path: &Path) -> Result<TrainRadarReport> {
+/// One report per seed, in seed order: read from `<dir>/seed-<s>/report.json` when that
+/// run is finished, else made by `run_one(seed, seed folder)`.
+pub(crate) fn per_seed<R: DeserializeOwned>(
+    dir: &Path,
+    seeds: &[u64],
+    mut run_one: impl FnMut(u64, &Path) -> Result<R>,
+) -> Result<Vec<R>> {
+    if seeds.is_empty() {
+        return Err(ExperimentError::Shape("--seeds: no seed given".into()));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
+    seeds
+        .iter()
+        .map(|&seed| {
+            let seed_dir = dir.join(format!("seed-{seed}"));
+            let done = seed_dir.join("report.json");
+            if done.is_file() {
+                read_report(&done)
+            } else {
+                run_one(seed, &seed_dir)
+            }
+        })
+        .collect()
+}
+
+/// Writes `summary.json` and `summary.md` (titled with `command`) into the summary's folder.
+pub(crate) fn write_summary(summary: &SeedsReport, command: &str) -> Result<()> {
+    crate::prepare::write_json_atomic(&summary.dir.join("summary.json"), summary)?;
+    write_atomic(
+        &summary.dir.join("summary.md"),
+        seeds_markdown(command, summary).as_bytes(),
+    )
+}
+
+fn read_report<R: DeserializeOwned>(path: &Path) -> Result<R> {
     let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::io(path, e))?;
     serde_json::from_str(&text).map_err(|e| ExperimentError::Json {
         path: path.to_path_buf(),
