@@ -74,43 +74,73 @@ fn label(r: &Recall1) -> String {
 
 /// The summary cells of the runs' reports (every run must have the same rows).
 pub fn summarise(reports: &[TrainRadarReport]) -> Result<Vec<SeedSummary>> {
-    let rows = |r: &TrainRadarReport| -> Vec<Recall1> {
-        let mut v = r
-            .validation
-            .as_ref()
-            .map(|v| crate::report::recall_table(std::slice::from_ref(v)))
-            .unwrap_or_default();
-        v.extend(r.recall_at_1.iter().cloned());
-        v
-    };
-    let Some(first) = reports.first() else {
+    let runs: Vec<(&Path, Vec<SeedCell>)> = reports
+        .iter()
+        .map(|r| {
+            let mut rows = r
+                .validation
+                .as_ref()
+                .map(|v| crate::report::recall_table(std::slice::from_ref(v)))
+                .unwrap_or_default();
+            rows.extend(r.recall_at_1.iter().cloned());
+            let cells = rows
+                .iter()
+                .map(|x| SeedCell {
+                    set: x.set.clone(),
+                    method: label(x),
+                    at_5m: x.at_5m,
+                    at_10m: x.at_10m,
+                })
+                .collect();
+            (r.run_dir.as_path(), cells)
+        })
+        .collect();
+    summarise_cells(&runs)
+}
+
+/// One Recall@1 cell of one seed's run.
+pub(crate) struct SeedCell {
+    pub set: String,
+    pub method: String,
+    pub at_5m: Option<f64>,
+    pub at_10m: Option<f64>,
+}
+
+/// The summary of every run's cells (each run folder with its cells; every run must have
+/// the same sets and methods in the same order).
+pub(crate) fn summarise_cells(runs: &[(&Path, Vec<SeedCell>)]) -> Result<Vec<SeedSummary>> {
+    let Some((_, first)) = runs.first() else {
         return Ok(Vec::new());
     };
-    let mut cells: Vec<SeedSummary> = rows(first)
+    let mut out: Vec<SeedSummary> = first
         .iter()
-        .map(|r| SeedSummary {
-            set: r.set.clone(),
-            method: label(r),
+        .map(|c| SeedSummary {
+            set: c.set.clone(),
+            method: c.method.clone(),
             at_5m: Vec::new(),
             at_10m: Vec::new(),
         })
         .collect();
-    for rep in reports {
-        let rs = rows(rep);
-        if rs.len() != cells.len() {
+    for (dir, cells) in runs {
+        let same = cells.len() == out.len()
+            && cells
+                .iter()
+                .zip(&out)
+                .all(|(c, o)| c.set == o.set && c.method == o.method);
+        if !same {
             return Err(ExperimentError::Shape(format!(
-                "{}: {} Recall@1 rows, the first seed's run has {}",
-                rep.run_dir.display(),
-                rs.len(),
-                cells.len()
+                "{}: its Recall@1 rows differ from the first seed's run ({} rows against {})",
+                dir.display(),
+                cells.len(),
+                out.len()
             )));
         }
-        for (c, r) in cells.iter_mut().zip(&rs) {
-            c.at_5m.push(r.at_5m.unwrap_or(f64::NAN));
-            c.at_10m.push(r.at_10m.unwrap_or(f64::NAN));
+        for (o, c) in out.iter_mut().zip(cells) {
+            o.at_5m.push(c.at_5m.unwrap_or(f64::NAN));
+            o.at_10m.push(c.at_10m.unwrap_or(f64::NAN));
         }
     }
-    Ok(cells)
+    Ok(out)
 }
 
 /// The summary as markdown under the title of `command`: one row per set and method,
@@ -178,14 +208,8 @@ pub fn run_seeds(req: &TrainRadarRequest, seeds: &[u64]) -> Result<SeedsReport> 
         log::info!("train-radar: seed {seed} in {}", seed_dir.display());
         run(&r)
     })?;
-    let summary = SeedsReport {
-        dir: dir.clone(),
-        seeds: seeds.to_vec(),
-        runs: reports.iter().map(|r| r.run_dir.clone()).collect(),
-        cells: summarise(&reports)?,
-    };
-    write_summary(&summary, "train-radar")?;
-    Ok(summary)
+    let runs = reports.iter().map(|r| r.run_dir.clone()).collect();
+    write_summary(dir, seeds, runs, summarise(&reports)?, "train-radar")
 }
 
 /// One report per seed, in seed order: read from `<dir>/seed-<s>/report.json` when that
@@ -213,13 +237,27 @@ pub(crate) fn per_seed<R: DeserializeOwned>(
         .collect()
 }
 
-/// Writes `summary.json` and `summary.md` (titled with `command`) into the summary's folder.
-pub(crate) fn write_summary(summary: &SeedsReport, command: &str) -> Result<()> {
-    crate::prepare::write_json_atomic(&summary.dir.join("summary.json"), summary)?;
+/// The summary of the seeds' runs, written as `summary.json` and `summary.md` (titled with
+/// `command`) into `dir`.
+pub(crate) fn write_summary(
+    dir: PathBuf,
+    seeds: &[u64],
+    runs: Vec<PathBuf>,
+    cells: Vec<SeedSummary>,
+    command: &str,
+) -> Result<SeedsReport> {
+    let summary = SeedsReport {
+        dir,
+        seeds: seeds.to_vec(),
+        runs,
+        cells,
+    };
+    crate::prepare::write_json_atomic(&summary.dir.join("summary.json"), &summary)?;
     write_atomic(
         &summary.dir.join("summary.md"),
-        seeds_markdown(command, summary).as_bytes(),
-    )
+        seeds_markdown(command, &summary).as_bytes(),
+    )?;
+    Ok(summary)
 }
 
 fn read_report<R: DeserializeOwned>(path: &Path) -> Result<R> {
