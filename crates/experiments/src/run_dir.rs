@@ -132,6 +132,13 @@ pub(crate) fn choose_run_dir(
     }
 }
 
+/// `Some(dir)` when `dir` holds a checkpoint: an interrupted (or finished) run to resume.
+pub(crate) fn resumable(dir: &Path) -> Option<PathBuf> {
+    dir.join(CHECKPOINT_FILE)
+        .is_file()
+        .then(|| dir.to_path_buf())
+}
+
 /// Makes `dir` ready for a fresh run (created; refused when it already holds a checkpoint)
 /// or checks it for a resumed one; `what` names the run in the refusal.
 pub(crate) fn open_run_dir(dir: &Path, resuming: bool, what: &'static str) -> Result<()> {

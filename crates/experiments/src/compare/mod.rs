@@ -38,7 +38,7 @@ use radarloc_retrieval::{
 
 use crate::config::{write_toml, ExperimentConfig};
 use crate::error::{ExperimentError, Result};
-use crate::run_dir::{file_stem, load_checkpoint, utc_stamp, write_atomic};
+use crate::run_dir::{file_stem, load_checkpoint, resumable, utc_stamp, write_atomic};
 use crate::synth::ensure_synthetic;
 use crate::train_lidar::{
     self, LidarSyntheticConfig, LidarTimings, SubsampleSpec, TrainLidarConfig, TrainLidarRequest,
@@ -239,9 +239,9 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         }
         radar_cfg.train.epochs = adopt_checkpoint(&ck, &radar_dir)?;
         radar_resume = Some(radar_dir.clone());
-    } else if radar_dir.join(train_radar::CHECKPOINT_FILE).is_file() {
-        log::info!("compare: resuming the radar run in {}", radar_dir.display());
-        radar_resume = Some(radar_dir.clone());
+    } else if let Some(dir) = resumable(&radar_dir) {
+        log::info!("compare: resuming the radar run in {}", dir.display());
+        radar_resume = Some(dir);
     }
     log::info!("compare: radar run in {}", radar_dir.display());
     let radar = train_radar::run(&TrainRadarRequest {
@@ -279,9 +279,9 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
         }
         lidar_cfg.train.epochs = adopt_checkpoint(&ck, &lidar_dir)?;
         lidar_resume = Some(lidar_dir.clone());
-    } else if lidar_dir.join(train_radar::CHECKPOINT_FILE).is_file() {
-        log::info!("compare: resuming the LiDAR run in {}", lidar_dir.display());
-        lidar_resume = Some(lidar_dir.clone());
+    } else if let Some(dir) = resumable(&lidar_dir) {
+        log::info!("compare: resuming the LiDAR run in {}", dir.display());
+        lidar_resume = Some(dir);
     }
     let subsample: Vec<SubsampleSpec> = radar_sets
         .iter()

@@ -55,7 +55,7 @@ pub use config::{
 pub use data::{prepare_data, training_split, unseen_sets, unseen_world, PreparedData};
 pub use encoder::RadarEncoder;
 pub use options::{resolve_config, train_radar_command, TrainRadarOptions};
-pub use seeds::{run_seeds, seeds_markdown, spread, summary_console, SeedSummary, SeedsReport};
+pub use seeds::{run_seeds, summary_console, SeedSummary, SeedsReport};
 
 use crate::config::{write_toml, ExperimentConfig};
 use crate::error::Result;

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::{run, TrainRadarReport, TrainRadarRequest};
 use crate::error::{ExperimentError, Result};
 use crate::report::Recall1;
-use crate::run_dir::{choose_run_dir, write_atomic};
+use crate::run_dir::{choose_run_dir, resumable, write_atomic};
 
 /// One cell of the summary: a method on a set, over the seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -201,10 +201,7 @@ pub fn run_seeds(req: &TrainRadarRequest, seeds: &[u64]) -> Result<SeedsReport> 
         let mut r = req.clone();
         r.config.train.seed = seed;
         r.run_dir = Some(seed_dir.to_path_buf());
-        r.resume = seed_dir
-            .join(crate::run_dir::CHECKPOINT_FILE)
-            .is_file()
-            .then(|| seed_dir.to_path_buf());
+        r.resume = resumable(seed_dir);
         log::info!("train-radar: seed {seed} in {}", seed_dir.display());
         run(&r)
     })?;
