@@ -38,6 +38,13 @@ pub struct RadarAugmentConfig {
     pub speckle_sigma: f32,
     /// Probability of flipping a whole batch along azimuth.
     pub flip_probability: f32,
+    /// Add to every roll a uniformly random fraction of a column in `[0, 1)`, resampling
+    /// the image by linear interpolation between neighbouring columns (our addition beyond
+    /// the paper, default off). A rotation of the raw scan by an angle that is not a whole
+    /// number of image columns is such a resampling: the area-downsampled image of a
+    /// rotated scan is the area-downsampled image of the scan shifted by a fraction of a
+    /// column.
+    pub subcolumn_roll: bool,
 }
 
 impl Default for RadarAugmentConfig {
@@ -50,6 +57,7 @@ impl Default for RadarAugmentConfig {
             erase_value: 0.0,
             speckle_sigma: 0.2,
             flip_probability: 0.5,
+            subcolumn_roll: false,
         }
     }
 }
@@ -130,6 +138,45 @@ pub fn roll_azimuth_in_place<T: Copy>(image: &mut PolarImage<T>, shift: isize) {
     for row in image.data_mut().chunks_exact_mut(w) {
         row.rotate_right(k);
     }
+}
+
+/// The image shifted along azimuth by `shift` columns, with wrap-around, where `shift` may
+/// be fractional: the value at azimuth `a` moves to `a + shift`, each output column the
+/// linear interpolation of the two input columns it overlaps (the area average of the
+/// columns read as constant over their width), rounded to the nearest intensity. A whole
+/// `shift` is [`roll_azimuth`] exactly.
+pub fn shift_azimuth(image: &PolarImage<u8>, shift: f64) -> Result<PolarImage<u8>> {
+    if !shift.is_finite() {
+        return Err(PolarError::InvalidConfig {
+            field: "shift",
+            value: shift.to_string(),
+            reason: "must be finite",
+        });
+    }
+    let whole = shift.floor();
+    let f = (shift - whole) as f32;
+    let w = image.width();
+    if w == 0 || f == 0.0 {
+        let k = whole.rem_euclid(w.max(1) as f64) as isize;
+        return Ok(roll_azimuth(image, k));
+    }
+    let k = whole.rem_euclid(w as f64) as usize;
+    let mut out = image.clone();
+    for (src, dst) in image
+        .data()
+        .chunks_exact(w)
+        .zip(out.data_mut().chunks_exact_mut(w))
+    {
+        for (a, d) in dst.iter_mut().enumerate() {
+            // Output column a covers input columns [a − shift, a + 1 − shift): the end of
+            // column a − k − 1 (weight f) and the start of column a − k (weight 1 − f).
+            let i = (a + w - k) % w;
+            let j = (i + w - 1) % w;
+            let v = (1.0 - f) * f32::from(src[i]) + f * f32::from(src[j]);
+            *d = v.round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    Ok(out)
 }
 
 /// Mirrors the azimuth axis in place: column `a` ↔ column `width − 1 − a`.

@@ -98,8 +98,8 @@ mod scan;
 
 pub use augment::{
     augment_image, flip_azimuth_in_place, flip_batch_azimuth, random_erase, random_flip_batch,
-    random_roll, roll_azimuth, roll_azimuth_in_place, speckle_noise, train_transform,
-    AugmentRecord, RadarAugmentConfig,
+    random_roll, roll_azimuth, roll_azimuth_in_place, shift_azimuth, speckle_noise,
+    train_transform, AugmentRecord, RadarAugmentConfig,
 };
 pub use cartesian::{render_cartesian, AzimuthZero, CartesianConfig};
 pub use decode::{

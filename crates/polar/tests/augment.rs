@@ -2,10 +2,10 @@
 
 use radarloc_polar::{
     augment_image, flip_azimuth_in_place, flip_batch_azimuth, random_erase, random_flip_batch,
-    random_roll, roll_azimuth, speckle_noise, train_transform, NormalizeConfig, PolarError,
-    PolarImage, RadarAugmentConfig,
+    random_roll, resize_area, roll_azimuth, shift_azimuth, speckle_noise, train_transform,
+    NormalizeConfig, PolarError, PolarImage, RadarAugmentConfig,
 };
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn indexed(h: usize, w: usize) -> PolarImage<f32> {
@@ -214,4 +214,69 @@ fn invalid_augmentation_configs_are_rejected() {
     assert_eq!(cfg.speckle_sigma, 0.1);
     assert_eq!(cfg.erase_probability, 0.5);
     assert!(toml::from_str::<RadarAugmentConfig>("sigma = 0.1").is_err());
+}
+
+fn random_u8(h: usize, w: usize, seed: u64) -> PolarImage<u8> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    PolarImage::from_vec(h, w, (0..h * w).map(|_| rng.random::<u8>()).collect()).unwrap()
+}
+
+#[test]
+fn a_whole_shift_is_the_roll_and_half_a_column_averages_neighbours() {
+    let img = random_u8(3, 384, 2);
+    for k in [0isize, 1, -5, 200, 383, 1000] {
+        assert_eq!(
+            shift_azimuth(&img, k as f64).unwrap(),
+            roll_azimuth(&img, k)
+        );
+    }
+    let half = shift_azimuth(&img, 10.5).unwrap();
+    for r in 0..3 {
+        for a in 0..384usize {
+            // Output column a covers input [a − 10.5, a − 9.5): halves of a − 11 and a − 10.
+            let x = f32::from(img.get(r, (a + 384 - 11) % 384).unwrap());
+            let y = f32::from(img.get(r, (a + 384 - 10) % 384).unwrap());
+            assert_eq!(
+                half.get(r, a),
+                Some((0.5 * x + 0.5 * y).round() as u8),
+                "({r}, {a})"
+            );
+        }
+    }
+    // A negative fractional shift: output column 0 covers input [0.25, 1.25).
+    let q = shift_azimuth(&img, -0.25).unwrap();
+    let x = f32::from(img.get(0, 0).unwrap());
+    let y = f32::from(img.get(0, 1).unwrap());
+    assert_eq!(q.get(0, 0), Some((0.75 * x + 0.25 * y).round() as u8));
+    assert!(matches!(
+        shift_azimuth(&img, f64::NAN),
+        Err(PolarError::InvalidConfig { field: "shift", .. })
+    ));
+}
+
+#[test]
+fn a_subcolumn_shift_of_the_downsampled_image_follows_a_rotation_of_the_raw_scan() {
+    // A raw 400-azimuth scan rotated by k azimuths and area-downsampled to 384 columns is
+    // the downsampled scan shifted by 0.96 k columns. The fractional shift must follow
+    // it far more closely than the nearest whole-column roll does.
+    let raw = random_u8(8, 400, 3);
+    let small = resize_area(&raw, 384, 8).unwrap();
+    let mean_abs = |a: &PolarImage<u8>, b: &PolarImage<u8>| {
+        a.data()
+            .iter()
+            .zip(b.data())
+            .map(|(&x, &y)| (f64::from(x) - f64::from(y)).abs())
+            .sum::<f64>()
+            / a.data().len() as f64
+    };
+    for k in [13isize, 37, 212] {
+        let rotated = resize_area(&roll_azimuth(&raw, k), 384, 8).unwrap();
+        let s = k as f64 * 384.0 / 400.0;
+        let shifted = mean_abs(&shift_azimuth(&small, s).unwrap(), &rotated);
+        let rolled = mean_abs(&roll_azimuth(&small, s.round() as isize), &rotated);
+        assert!(
+            shifted < 0.6 * rolled,
+            "k = {k}: fractional shift off by {shifted:.2}, whole roll by {rolled:.2}"
+        );
+    }
 }

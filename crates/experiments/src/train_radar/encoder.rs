@@ -236,6 +236,7 @@ mod tests {
             .map(|&roll| {
                 let t = InputTransform {
                     roll,
+                    fraction: 0.0,
                     flip: false,
                     canonical_period: cfg.canonical_period(),
                 };

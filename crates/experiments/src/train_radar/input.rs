@@ -11,8 +11,9 @@ use radarloc_datasets::Reading;
 use radarloc_metric::{BatchSource, BoxError};
 use radarloc_polar::{
     canonicalize_azimuth_phase_in_place, decode_scan_file, downsample_scan, flip_azimuth_in_place,
-    normalize, read_downsampled, resize_area, roll_azimuth_in_place, train_transform, DecodeConfig,
-    NormalizeConfig, PolarImage, RadarAugmentConfig, NETWORK_SIZE, SCAN_CONTEXT_SIZE,
+    normalize, read_downsampled, resize_area, roll_azimuth_in_place, shift_azimuth,
+    train_transform, DecodeConfig, NormalizeConfig, PolarImage, RadarAugmentConfig, NETWORK_SIZE,
+    SCAN_CONTEXT_SIZE,
 };
 
 use super::config::{InputConfig, TrainRadarConfig};
@@ -23,6 +24,9 @@ use crate::error::{ExperimentError, Result};
 pub(crate) struct InputTransform {
     /// Azimuth roll in columns of the prepared 384-column image.
     pub roll: isize,
+    /// A further shift by this fraction of a prepared column (in `[0, 1)`), resampled at
+    /// the prepared resolution before the downsampling.
+    pub fraction: f32,
     /// Mirror the azimuth axis (the training batch flip).
     pub flip: bool,
     /// Canonicalise the azimuth phase modulo this period (input columns).
@@ -31,16 +35,24 @@ pub(crate) struct InputTransform {
 
 /// A prepared 384 × 128 image to a network input: rolled along azimuth by `t.roll`
 /// columns of the prepared image (before the downsampling with `roll_before_resize`, else
-/// rounded to whole input columns after it), downsampled to the input size, then flipped
-/// and phase-canonicalised at the input resolution as `t` says.
+/// rounded to whole input columns after it) and by `t.fraction` of a prepared column
+/// (always before the downsampling), downsampled to the input size, then flipped and
+/// phase-canonicalised at the input resolution as `t` says.
 pub(crate) fn input_image(
     mut img: PolarImage<u8>,
     input: InputConfig,
     t: InputTransform,
 ) -> Result<PolarImage<u8>> {
     let same = input.width == NETWORK_SIZE.width && input.height == NETWORK_SIZE.height;
-    if input.roll_before_resize || same {
-        roll_azimuth_in_place(&mut img, t.roll);
+    let whole = if input.roll_before_resize || same {
+        t.roll
+    } else {
+        0
+    };
+    if t.fraction != 0.0 {
+        img = shift_azimuth(&img, whole as f64 + f64::from(t.fraction))?;
+    } else {
+        roll_azimuth_in_place(&mut img, whole);
     }
     let mut out = if same {
         img
@@ -175,8 +187,14 @@ impl RadarImages {
                 rng.set_stream(k as u64 + 1);
                 let m = max_roll_columns(&self.augment);
                 let roll = if m > 0 { rng.random_range(-m..=m) } else { 0 };
+                let fraction = if self.augment.subcolumn_roll {
+                    rng.random_range(0.0f32..1.0)
+                } else {
+                    0.0
+                };
                 let t = InputTransform {
                     roll: roll as isize,
+                    fraction,
                     flip,
                     canonical_period: self.spec.canonical_period,
                 };
@@ -355,5 +373,55 @@ mod tests {
         assert!(differs_from_every_roll);
         // Mismatched lengths are refused.
         assert!(ScanImages::raw_rotated(&readings, &[1], &decode).is_err());
+    }
+
+    #[test]
+    fn the_subcolumn_training_shift_comes_closer_to_a_raw_rotation_than_whole_rolls() {
+        let tmp = tempfile::tempdir().unwrap();
+        let readings = vec![raw_reading(tmp.path(), 3)];
+        let prepared = ScanImages::prepared(&readings).unwrap();
+        let decode = DecodeConfig::default();
+        // 13 raw azimuths are 12.48 prepared columns.
+        let raw = ScanImages::raw_rotated(&readings, &[13], &decode).unwrap();
+        let input = InputConfig {
+            width: 384,
+            height: 64,
+            ..InputConfig::default()
+        };
+        let as_input = |img: &PolarImage<u8>, roll: isize, fraction: f32| {
+            let t = InputTransform {
+                roll,
+                fraction,
+                ..InputTransform::default()
+            };
+            input_image(img.clone(), input, t).unwrap()
+        };
+        let target = as_input(&raw.network[0], 0, 0.0);
+        let mean_abs = |x: &PolarImage<u8>| {
+            x.data()
+                .iter()
+                .zip(target.data())
+                .map(|(&a, &b)| (f64::from(a) - f64::from(b)).abs())
+                .sum::<f64>()
+                / x.data().len() as f64
+        };
+        let shifted = mean_abs(&as_input(&prepared.network[0], 12, 0.48));
+        let whole = [12, 13].map(|k| mean_abs(&as_input(&prepared.network[0], k, 0.0)));
+        assert!(
+            shifted < 0.8 * whole[0].min(whole[1]),
+            "shifted {shifted:.3}, whole rolls {whole:?}"
+        );
+        // Without roll_before_resize the fraction is still applied before the resize.
+        let late = InputConfig {
+            roll_before_resize: false,
+            ..input
+        };
+        let t = InputTransform {
+            roll: 0,
+            fraction: 0.48,
+            ..InputTransform::default()
+        };
+        let x = input_image(prepared.network[0].clone(), late, t).unwrap();
+        assert_eq!(x, as_input(&prepared.network[0], 0, 0.48));
     }
 }
