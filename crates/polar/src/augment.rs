@@ -156,11 +156,10 @@ pub fn shift_azimuth(image: &PolarImage<u8>, shift: f64) -> Result<PolarImage<u8
     let whole = shift.floor();
     let f = (shift - whole) as f32;
     let w = image.width();
+    let k = whole.rem_euclid(w.max(1) as f64) as usize;
     if w == 0 || f == 0.0 {
-        let k = whole.rem_euclid(w.max(1) as f64) as isize;
-        return Ok(roll_azimuth(image, k));
+        return Ok(roll_azimuth(image, k as isize));
     }
-    let k = whole.rem_euclid(w as f64) as usize;
     let mut out = image.clone();
     for (src, dst) in image
         .data()
