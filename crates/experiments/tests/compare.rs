@@ -13,6 +13,7 @@ use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, Synt
 use radarloc_experiments::train_lidar::TrainLidarConfig;
 use radarloc_experiments::train_radar::{InputConfig, TrainRadarConfig};
 use radarloc_lidar_net::MinkLocConfig;
+use radarloc_retrieval::QueryRotation;
 use radarloc_metric::BatchSamplerConfig;
 use radarloc_radar_net::RadarLocConfig;
 
@@ -128,11 +129,31 @@ fn compare_trains_both_then_reloads_the_same_table() {
     }
     assert_eq!(report.radar.epochs, 1);
     assert_eq!(report.lidar.epochs, 1);
-    let methods: Vec<&str> = report.table.iter().map(|e| e.method.as_str()).collect();
+    // Recorded queries first, then the same rows with every query rotated at random (radar:
+    // the raw scan by whole azimuths; LiDAR: the cloud about z).
+    let rows: Vec<String> = report.table.iter().map(|e| e.row()).collect();
     assert_eq!(
-        methods,
-        vec!["RadarLoc", "MinkLoc", "MinkLoc (subsampled)", "Ring key"]
+        rows,
+        vec![
+            "RadarLoc",
+            "MinkLoc",
+            "MinkLoc (subsampled)",
+            "Ring key",
+            "RadarLoc (random rotation)",
+            "MinkLoc (random rotation)",
+            "MinkLoc (subsampled) (random rotation)",
+            "Ring key (random rotation)"
+        ]
     );
+    for (plain, rotated) in report.table[..4].iter().zip(&report.table[4..]) {
+        assert_eq!(plain.rotation, QueryRotation::None);
+        assert_eq!(rotated.rotation, QueryRotation::Random);
+        assert_eq!(plain.method, rotated.method);
+        assert_eq!(
+            (plain.map_scans, plain.query_scans),
+            (rotated.map_scans, rotated.query_scans)
+        );
+    }
     let radar = &report.table[0];
     let lidar = &report.table[1];
     let sub = &report.table[2];
@@ -146,23 +167,27 @@ fn compare_trains_both_then_reloads_the_same_table() {
         assert!(e.map_scans > 0 && e.query_scans > 0, "{e:?}");
     }
     // Both models on their validation stretches of the training region.
-    let val: Vec<(&str, &str)> = report
+    let val: Vec<(&str, String)> = report
         .validation
         .iter()
-        .map(|e| (e.set.as_str(), e.method.as_str()))
+        .map(|e| (e.set.as_str(), e.row()))
         .collect();
     assert_eq!(
         val,
         vec![
-            ("validation", "RadarLoc"),
-            ("validation", "MinkLoc"),
-            ("validation", "Ring key")
+            ("validation", "RadarLoc".to_string()),
+            ("validation", "MinkLoc".to_string()),
+            ("validation", "Ring key".to_string()),
+            ("validation", "RadarLoc (random rotation)".to_string()),
+            ("validation", "MinkLoc (random rotation)".to_string()),
+            ("validation", "Ring key (random rotation)".to_string())
         ]
     );
     let md = std::fs::read_to_string(first_dir.join("report.md")).unwrap();
     assert!(md.contains(&table3_markdown(&report.table)), "{md}");
     assert!(md.contains(&table3_markdown(&report.validation)), "{md}");
     assert!(md.contains("| MinkLoc (subsampled) |"), "{md}");
+    assert!(md.contains("| RadarLoc (random rotation) |"), "{md}");
 
     // Interrupted before its report: run again into the same folder, both runs resume from
     // their (here finished) checkpoints instead of being refused, and nothing is retrained.
@@ -207,7 +232,7 @@ fn compare_trains_both_then_reloads_the_same_table() {
     {
         assert_eq!(
             (c.set.as_str(), c.method.as_str()),
-            (e.set.as_str(), e.method.as_str())
+            (e.set.as_str(), e.row().as_str())
         );
         assert_eq!(c.at_5m.len(), 2);
         assert_eq!(c.at_5m[0], e.at_5m.unwrap(), "{c:?}");

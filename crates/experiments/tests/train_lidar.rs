@@ -177,6 +177,9 @@ fn train_lidar_runs_end_to_end_and_resumes() {
     assert_eq!(sub.set, "sejong (subsampled)");
     assert_eq!((sub.num_map, sub.num_queries), (10, 12));
     assert_eq!(sub.methods[0].method, METHOD_SUBSAMPLED);
+    // The subsampled set reuses the rotated queries' descriptors.
+    let rotations: Vec<QueryRotation> = sub.methods.iter().map(|m| m.rotation).collect();
+    assert_eq!(rotations, vec![QueryRotation::None, QueryRotation::Random]);
     for r in &report.recall_at_1 {
         let v = r.at_5m.unwrap();
         assert!((0.0..=1.0).contains(&v), "{r:?}");

@@ -45,6 +45,13 @@ pub struct RadarAugmentConfig {
     /// rotated scan is the area-downsampled image of the scan shifted by a fraction of a
     /// column.
     pub subcolumn_roll: bool,
+    /// Rotate each training scan by a uniformly random whole number of its raw azimuths
+    /// (within `max_roll_deg`) before the downsampling, instead of rolling the downsampled
+    /// image by whole columns (our addition beyond the paper, default off): training then
+    /// sees the images of real rotations, which are in general not whole-column rolls (25
+    /// raw azimuths are 24 of 384 columns). The caller keeps the raw scans (downsampled
+    /// along range only) and applies it; [`augment_image`] ignores it.
+    pub raw_rotation: bool,
 }
 
 impl Default for RadarAugmentConfig {
@@ -58,6 +65,7 @@ impl Default for RadarAugmentConfig {
             speckle_sigma: 0.2,
             flip_probability: 0.5,
             subcolumn_roll: false,
+            raw_rotation: false,
         }
     }
 }
@@ -102,6 +110,13 @@ impl RadarAugmentConfig {
         }
         if !self.erase_value.is_finite() {
             return bad("erase_value", self.erase_value, "must be finite");
+        }
+        if self.subcolumn_roll && self.raw_rotation {
+            return Err(PolarError::InvalidConfig {
+                field: "raw_rotation",
+                value: "true".into(),
+                reason: "choose one of subcolumn_roll and raw_rotation",
+            });
         }
         Ok(())
     }

@@ -203,6 +203,14 @@ fn invalid_augmentation_configs_are_rejected() {
             },
             "max_roll_deg",
         ),
+        (
+            RadarAugmentConfig {
+                subcolumn_roll: true,
+                raw_rotation: true,
+                ..Default::default()
+            },
+            "raw_rotation",
+        ),
     ];
     for (cfg, field) in cases {
         match augment_image(&mut img, &cfg, &mut rng) {

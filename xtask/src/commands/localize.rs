@@ -33,6 +33,10 @@ pub struct Args {
     /// Candidates of the approximate search (HNSW ef; at least --k).
     #[arg(long, default_value_t = AnnConfig::default().ef_search)]
     ef_search: usize,
+    /// Candidates while building the approximate index (HNSW efConstruction): higher
+    /// builds a better graph, more slowly.
+    #[arg(long, default_value_t = AnnConfig::default().ef_construction)]
+    ef_construction: usize,
     /// The CSV to write (the plot goes beside it, as .png).
     #[arg(long)]
     out: PathBuf,
@@ -42,6 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let index = if args.approximate {
         MapIndex::Approximate(AnnConfig {
             ef_search: args.ef_search,
+            ef_construction: args.ef_construction,
             ..AnnConfig::default()
         })
     } else {

@@ -98,6 +98,10 @@ pub struct Table3Entry {
     pub set: String,
     /// Row: `RadarLoc`, `MinkLoc`, `MinkLoc (subsampled)`, `Ring key`.
     pub method: String,
+    /// Queries as recorded, or each rotated at random (radar: the raw scan by a whole number
+    /// of azimuths; LiDAR: the cloud about z).
+    #[serde(default)]
+    pub rotation: QueryRotation,
     /// Modality of the row.
     pub sensor: String,
     /// Map scans.
@@ -144,7 +148,7 @@ pub struct CompareReport {
     pub lidar: RunSummary,
     /// LiDAR speed figures.
     pub lidar_timings: LidarTimings,
-    /// Table 3 (one entry per set and method, no rotation).
+    /// Table 3 (one entry per set, method and query rotation).
     pub table: Vec<Table3Entry>,
     /// RadarLoc, Ring key and MinkLoc on their validation stretches (set `validation`; the
     /// radar and the LiDAR stretch cover the same part of the training road).
@@ -334,16 +338,25 @@ pub fn run(req: &CompareRequest) -> Result<CompareReport> {
     Ok(report)
 }
 
-fn plain<'a>(s: &'a EvaluationReport, method: &str) -> Option<&'a MethodEvaluation> {
+fn find<'a>(
+    s: &'a EvaluationReport,
+    method: &str,
+    rotation: QueryRotation,
+) -> Option<&'a MethodEvaluation> {
     s.methods
         .iter()
-        .find(|m| m.method == method && m.rotation == QueryRotation::None)
+        .find(|m| m.method == method && m.rotation == rotation)
+}
+
+fn plain<'a>(s: &'a EvaluationReport, method: &str) -> Option<&'a MethodEvaluation> {
+    find(s, method, QueryRotation::None)
 }
 
 fn entry(s: &EvaluationReport, set: &str, m: &MethodEvaluation, sensor: &str) -> Table3Entry {
     Table3Entry {
         set: set.to_string(),
         method: m.method.clone(),
+        rotation: m.rotation,
         sensor: sensor.to_string(),
         map_scans: s.num_map,
         query_scans: m.result.num_evaluated,
@@ -352,49 +365,69 @@ fn entry(s: &EvaluationReport, set: &str, m: &MethodEvaluation, sensor: &str) ->
     }
 }
 
+impl Table3Entry {
+    /// The row's name in tables: the method, with ` (random rotation)` for rotated queries.
+    pub fn row(&self) -> String {
+        match self.rotation {
+            QueryRotation::None => self.method.clone(),
+            r => format!("{} ({})", self.method, r.label()),
+        }
+    }
+}
+
+const ROTATIONS: [QueryRotation; 2] = [QueryRotation::None, QueryRotation::Random];
+
 /// The validation rows: RadarLoc and Ring key on the radar validation stretch, MinkLoc on
-/// the LiDAR one, with the queries as recorded (set `validation`).
+/// the LiDAR one (set `validation`), with the queries as recorded and then, where the runs
+/// evaluated them, randomly rotated.
 pub fn validation_rows(
     radar: Option<&EvaluationReport>,
     lidar: Option<&EvaluationReport>,
 ) -> Vec<Table3Entry> {
     const SET: &str = "validation";
     let mut out = Vec::new();
-    if let Some(r) = radar {
-        out.extend(plain(r, RADAR_METHOD).map(|m| entry(r, SET, m, "radar")));
-    }
-    if let Some(l) = lidar {
-        out.extend(plain(l, train_lidar::METHOD).map(|m| entry(l, SET, m, "lidar")));
-    }
-    if let Some(r) = radar {
-        out.extend(plain(r, RING_KEY).map(|m| entry(r, SET, m, "radar")));
+    for rotation in ROTATIONS {
+        if let Some(r) = radar {
+            out.extend(find(r, RADAR_METHOD, rotation).map(|m| entry(r, SET, m, "radar")));
+        }
+        if let Some(l) = lidar {
+            out.extend(find(l, train_lidar::METHOD, rotation).map(|m| entry(l, SET, m, "lidar")));
+        }
+        if let Some(r) = radar {
+            out.extend(find(r, RING_KEY, rotation).map(|m| entry(r, SET, m, "radar")));
+        }
     }
     out
 }
 
 /// Table 3 entries: per radar set, RadarLoc, MinkLoc, MinkLoc subsampled (and Ring key on
-/// radar, for reference).
+/// radar, for reference), with the queries as recorded and then, where the runs evaluated
+/// them, randomly rotated.
 pub fn table3(radar: &[&EvaluationReport], lidar: &[EvaluationReport]) -> Vec<Table3Entry> {
     let mut out = Vec::new();
     for r in radar {
-        let find = |name: &str| lidar.iter().find(|l| l.set.eq_ignore_ascii_case(name));
-        if let Some(m) = plain(r, RADAR_METHOD) {
-            out.push(entry(r, &r.set, m, "radar"));
-        }
-        // (the half-turned rows only with `[lidar.eval] half_turn_map`)
+        let lidar_set = |name: &str| lidar.iter().find(|l| l.set.eq_ignore_ascii_case(name));
         let sub = format!("{} (subsampled)", r.set);
-        for (set, method) in [
-            (r.set.as_str(), train_lidar::METHOD),
-            (&sub, METHOD_SUBSAMPLED),
-            (&r.set, train_lidar::METHOD_HALF_TURN),
-            (&sub, train_lidar::METHOD_HALF_TURN_SUBSAMPLED),
-        ] {
-            if let Some((l, m)) = find(set).and_then(|l| Some((l, plain(l, method)?))) {
-                out.push(entry(l, &r.set, m, "lidar"));
+        for rotation in ROTATIONS {
+            if let Some(m) = find(r, RADAR_METHOD, rotation) {
+                out.push(entry(r, &r.set, m, "radar"));
             }
-        }
-        if let Some(m) = plain(r, RING_KEY) {
-            out.push(entry(r, &r.set, m, "radar"));
+            // (the half-turned rows only with `[lidar.eval] half_turn_map`)
+            for (set, method) in [
+                (r.set.as_str(), train_lidar::METHOD),
+                (&sub, METHOD_SUBSAMPLED),
+                (&r.set, train_lidar::METHOD_HALF_TURN),
+                (&sub, train_lidar::METHOD_HALF_TURN_SUBSAMPLED),
+            ] {
+                if let Some((l, m)) =
+                    lidar_set(set).and_then(|l| Some((l, find(l, method, rotation)?)))
+                {
+                    out.push(entry(l, &r.set, m, "lidar"));
+                }
+            }
+            if let Some(m) = find(r, RING_KEY, rotation) {
+                out.push(entry(r, &r.set, m, "radar"));
+            }
         }
     }
     out
@@ -407,13 +440,14 @@ fn fmt(v: Option<f64>) -> String {
 /// Table 3 as markdown: methods as rows, sets × {5 m, 10 m} as columns.
 pub fn table3_markdown(table: &[Table3Entry]) -> String {
     let mut sets: Vec<&str> = Vec::new();
-    let mut methods: Vec<&str> = Vec::new();
+    let mut methods: Vec<String> = Vec::new();
     for e in table {
         if !sets.contains(&e.set.as_str()) {
             sets.push(&e.set);
         }
-        if !methods.contains(&e.method.as_str()) {
-            methods.push(&e.method);
+        let row = e.row();
+        if !methods.contains(&row) {
+            methods.push(row);
         }
     }
     let mut md = String::from("| Method |");
@@ -426,7 +460,7 @@ pub fn table3_markdown(table: &[Table3Entry]) -> String {
     for m in &methods {
         md.push_str(&format!("| {m} |"));
         for s in &sets {
-            match table.iter().find(|e| e.set == *s && e.method == *m) {
+            match table.iter().find(|e| e.set == *s && e.row() == *m) {
                 Some(e) => md.push_str(&format!(" {} | {} |", fmt(e.at_5m), fmt(e.at_10m))),
                 None => md.push_str(" – | – |"),
             }
@@ -477,7 +511,10 @@ fn write_outputs(
     for e in &report.table {
         md.push_str(&format!(
             "| {} | {} | {} | {} |\n",
-            e.set, e.method, e.map_scans, e.query_scans
+            e.set,
+            e.row(),
+            e.map_scans,
+            e.query_scans
         ));
     }
     let t = &report.lidar_timings;
@@ -610,8 +647,11 @@ pub fn compare_command(o: &CompareOptions, repo_root: &Path) -> Result<String> {
     for e in &report.table {
         let _ = writeln!(
             out,
-            "{:<20} {:<22} {:>6} map {:>6} queries",
-            e.set, e.method, e.map_scans, e.query_scans
+            "{:<20} {:<40} {:>6} map {:>6} queries",
+            e.set,
+            e.row(),
+            e.map_scans,
+            e.query_scans
         );
     }
     let t = &report.lidar_timings;

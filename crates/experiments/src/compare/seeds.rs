@@ -23,7 +23,7 @@ pub fn summarise_compare(reports: &[CompareReport]) -> Result<Vec<SeedSummary>> 
                 .chain(&r.table)
                 .map(|e: &Table3Entry| SeedCell {
                     set: e.set.clone(),
-                    method: e.method.clone(),
+                    method: e.row(),
                     at_5m: e.at_5m,
                     at_10m: e.at_10m,
                 })

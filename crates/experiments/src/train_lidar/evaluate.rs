@@ -81,7 +81,7 @@ pub(crate) fn evaluate_set(
             &Descriptors::new("query descriptors", q_d.clone(), dim)?,
         )?,
     )?;
-    if cfg.eval.rotated_queries {
+    let rotated = if cfg.eval.rotated_queries {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.eval.rotation_seed);
         let angles: Vec<f32> = (0..set.query.len())
             .map(|_| rng.random_range(-std::f32::consts::PI..std::f32::consts::PI))
@@ -97,9 +97,15 @@ pub(crate) fn evaluate_set(
         report.push(
             METHOD,
             QueryRotation::Random,
-            eval.evaluate_descriptors(&map, &Descriptors::new("query descriptors", rotated, dim)?)?,
+            eval.evaluate_descriptors(
+                &map,
+                &Descriptors::new("query descriptors", rotated.clone(), dim)?,
+            )?,
         )?;
-    }
+        Some(rotated)
+    } else {
+        None
+    };
     let half_turned = if cfg.eval.half_turn_map {
         let turned = descriptors(
             enc,
@@ -145,6 +151,18 @@ pub(crate) fn evaluate_set(
             QueryRotation::None,
             sub_eval.evaluate_descriptors(&sub_map, &sub_q)?,
         )?;
+        if let Some(rotated) = &rotated {
+            let sub_rotated = Descriptors::new(
+                "subsampled query descriptors",
+                rows(rotated, dim, &qk),
+                dim,
+            )?;
+            sub.push(
+                METHOD_SUBSAMPLED,
+                QueryRotation::Random,
+                sub_eval.evaluate_descriptors(&sub_map, &sub_rotated)?,
+            )?;
+        }
         if let Some(turned) = &half_turned {
             let ranks = half_turn_rankings(
                 &rows(&map_d, dim, &mk),

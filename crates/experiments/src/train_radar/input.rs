@@ -92,9 +92,32 @@ pub(crate) fn prepared_scan_context_image(reading: &Reading) -> Result<PolarImag
     )?)
 }
 
-/// The largest training roll in prepared-image columns (`max_roll_deg` of 384 columns).
-fn max_roll_columns(augment: &RadarAugmentConfig) -> i64 {
-    (NETWORK_SIZE.width as f64 * f64::from(augment.max_roll_deg) / 360.0).floor() as i64
+/// The raw scan of a reading downsampled along range only, as `prepare` downsamples it
+/// (to the 128 rows of the prepared image), at its own azimuths: the source of training
+/// rotations by whole raw azimuths ([`RadarAugmentConfig::raw_rotation`]).
+pub(crate) fn range_downsampled_scan(
+    reading: &Reading,
+    decode: &DecodeConfig,
+) -> Result<PolarImage<u8>> {
+    let scan = decode_scan_file(&reading.path, None, decode)?.image;
+    Ok(resize_area(&scan, scan.azimuths(), NETWORK_SIZE.height)?)
+}
+
+/// A range-downsampled scan ([`range_downsampled_scan`]) rotated by `azimuths` of its raw
+/// azimuths and area-downsampled along azimuth to the prepared 384 × 128 image: the
+/// prepared image of the rotated scan, up to one rounding of the intermediate image.
+pub(crate) fn rotated_prepared_image(
+    scan: &PolarImage<u8>,
+    azimuths: isize,
+) -> Result<PolarImage<u8>> {
+    let mut x = scan.clone();
+    roll_azimuth_in_place(&mut x, azimuths);
+    Ok(resize_area(&x, NETWORK_SIZE.width, NETWORK_SIZE.height)?)
+}
+
+/// The largest training roll in steps of `steps` per turn (`max_roll_deg` of them).
+fn max_roll_steps(augment: &RadarAugmentConfig, steps: usize) -> i64 {
+    (steps as f64 * f64::from(augment.max_roll_deg) / 360.0).floor() as i64
 }
 
 /// Stacks normalised inputs into a `(B, 1, H, W)` batch.
@@ -146,6 +169,9 @@ pub(crate) struct RadarImages {
     readings: Vec<Reading>,
     augment: RadarAugmentConfig,
     spec: InputSpec,
+    /// With [`RadarImages::with_raw_scans`]: every reading's range-downsampled raw scan,
+    /// rotated by whole raw azimuths in training batches.
+    raw: Option<Vec<PolarImage<u8>>>,
 }
 
 impl RadarImages {
@@ -154,7 +180,27 @@ impl RadarImages {
             readings: readings.to_vec(),
             augment: cfg.augment,
             spec: InputSpec::of(cfg),
+            raw: None,
         }
+    }
+
+    /// Keeps every reading's raw scan in memory, downsampled along range only (51 KB per
+    /// 400-azimuth scan), so that training batches rotate the raw scans
+    /// ([`RadarAugmentConfig::raw_rotation`]) instead of rolling the prepared images.
+    pub fn with_raw_scans(mut self, decode: &DecodeConfig) -> Result<Self> {
+        let t = std::time::Instant::now();
+        let raw = self
+            .readings
+            .par_iter()
+            .map(|r| range_downsampled_scan(r, decode))
+            .collect::<Result<Vec<_>>>()?;
+        log::info!(
+            "{} raw scans read for training rotations in {:.1} s",
+            raw.len(),
+            t.elapsed().as_secs_f64()
+        );
+        self.raw = Some(raw);
+        Ok(self)
     }
 
     pub fn len(&self) -> usize {
@@ -179,14 +225,24 @@ impl RadarImages {
                         self.readings.len()
                     ))
                 })?;
-                let img = prepared_network_image(reading)?;
                 let Some(s) = seed else {
-                    return self.spec.eval_input(&img);
+                    return self.spec.eval_input(&prepared_network_image(reading)?);
                 };
                 let mut rng = ChaCha8Rng::seed_from_u64(s);
                 rng.set_stream(k as u64 + 1);
-                let m = max_roll_columns(&self.augment);
-                let roll = if m > 0 { rng.random_range(-m..=m) } else { 0 };
+                let (img, roll) = match self.raw.as_ref().and_then(|raw| raw.get(i)) {
+                    Some(scan) => {
+                        // A rotation by whole raw azimuths, before the downsampling.
+                        let m = max_roll_steps(&self.augment, scan.azimuths());
+                        let a = if m > 0 { rng.random_range(-m..=m) } else { 0 };
+                        (rotated_prepared_image(scan, a as isize)?, 0)
+                    }
+                    None => {
+                        let m = max_roll_steps(&self.augment, NETWORK_SIZE.width);
+                        let roll = if m > 0 { rng.random_range(-m..=m) } else { 0 };
+                        (prepared_network_image(reading)?, roll)
+                    }
+                };
                 let fraction = if self.augment.subcolumn_roll {
                     rng.random_range(0.0f32..1.0)
                 } else {
@@ -423,5 +479,104 @@ mod tests {
         };
         let x = input_image(prepared.network[0].clone(), late, t).unwrap();
         assert_eq!(x, as_input(&prepared.network[0], 0, 0.48));
+    }
+
+    #[test]
+    fn training_rotations_of_the_raw_scan_are_the_evaluation_rotations() {
+        let tmp = tempfile::tempdir().unwrap();
+        let readings = vec![raw_reading(tmp.path(), 4)];
+        let decode = DecodeConfig::default();
+        let scan = range_downsampled_scan(&readings[0], &decode).unwrap();
+        assert_eq!((scan.azimuths(), scan.height()), (400, NETWORK_SIZE.height));
+        let prepared = ScanImages::prepared(&readings).unwrap().network.remove(0);
+        for a in [0usize, 1, 13, 25, 399] {
+            let eval = ScanImages::raw_rotated(&readings, &[a], &decode).unwrap();
+            let train = rotated_prepared_image(&scan, a as isize).unwrap();
+            let diff: Vec<u8> = eval.network[0]
+                .data()
+                .iter()
+                .zip(train.data())
+                .map(|(&x, &y)| x.abs_diff(y))
+                .collect();
+            // One more rounding (of the range-downsampled image) than `prepare`'s.
+            assert!(diff.iter().all(|&d| d <= 1), "rotation {a}");
+            let mean = diff.iter().map(|&d| f64::from(d)).sum::<f64>() / diff.len() as f64;
+            assert!(mean < 0.3, "rotation {a}: mean difference {mean}");
+            // 13 raw azimuths are 12.48 columns: farther from every whole-column roll of
+            // the prepared image than from the evaluation's rotated image.
+            if a == 13 {
+                for k in [12, 13] {
+                    let mut rolled = prepared.clone();
+                    roll_azimuth_in_place(&mut rolled, k);
+                    let far = rolled
+                        .data()
+                        .iter()
+                        .zip(eval.network[0].data())
+                        .filter(|(x, y)| x.abs_diff(**y) > 1)
+                        .count();
+                    assert!(far > diff.len() / 20, "roll {k}: {far} pixels differ");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn raw_rotation_batches_rotate_the_raw_scans_and_name_a_missing_one() {
+        let tmp = tempfile::tempdir().unwrap();
+        let readings = vec![raw_reading(tmp.path(), 5)];
+        let mut cfg = TrainRadarConfig {
+            input: InputConfig {
+                width: 384,
+                height: 64,
+                ..InputConfig::default()
+            },
+            ..TrainRadarConfig::default()
+        };
+        cfg.augment = RadarAugmentConfig {
+            erase_probability: 0.0,
+            speckle_sigma: 0.0,
+            flip_probability: 0.0,
+            raw_rotation: true,
+            ..RadarAugmentConfig::default()
+        };
+        let decode = DecodeConfig::default();
+        let images = RadarImages::new(&readings, &cfg)
+            .with_raw_scans(&decode)
+            .unwrap();
+        let spec = InputSpec::of(&cfg);
+        let prepared = ScanImages::prepared(&readings).unwrap().network.remove(0);
+        let rolls: Vec<Vec<f32>> = (0..384)
+            .map(|k| {
+                let mut x = prepared.clone();
+                roll_azimuth_in_place(&mut x, k);
+                spec.eval_input(&x).unwrap().data().to_vec()
+            })
+            .collect();
+        let batch = |seed| -> Vec<f32> {
+            let t = images.load_batch(&[0], Some(seed)).unwrap();
+            assert_eq!(t.dims(), &[1, 1, 64, 384]);
+            t.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        // Unseeded: the prepared image as evaluated.
+        let plain = images.load_batch(&[0], None).unwrap();
+        assert_eq!(
+            plain.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            rolls[0]
+        );
+        // Seeded: a rotation of the raw scan, which for most angles is no whole-column
+        // roll of the prepared image.
+        let off_grid = (0..8u64)
+            .filter(|&seed| !rolls.contains(&batch(seed)))
+            .count();
+        assert!(off_grid >= 4, "{off_grid} of 8 batches off the column grid");
+        assert_eq!(batch(3), batch(3));
+        // A reading without its raw scan: an error naming the file.
+        std::fs::remove_file(&readings[0].path).unwrap();
+        let err = RadarImages::new(&readings, &cfg)
+            .with_raw_scans(&decode)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("5.png"), "{err}");
     }
 }

@@ -170,7 +170,10 @@ fn train_model(
 ) -> Result<TrainedModel> {
     let readings = thin(data.train, cfg.max_train_readings);
     let tuples = place_tuples(&readings, cfg.prepare.tuples)?;
-    let train_source = RadarImages::new(&readings, cfg);
+    let mut train_source = RadarImages::new(&readings, cfg);
+    if cfg.augment.raw_rotation {
+        train_source = train_source.with_raw_scans(&cfg.prepare.effective_decode())?;
+    }
     let val_source = RadarImages::new(data.val, cfg);
     let encoder = RadarEncoder::new(cfg, cfg.train.seed)?;
     if resume.is_none() {
