@@ -5,7 +5,7 @@
 //!
 //! ```sh
 //! cargo bench -p radarloc-retrieval --bench ann -- [--sizes 100000,1000000] [--dim 256]
-//!     [--queries 1000] [--ef-search 128] [--ef-construction 100] [--exact-latency-max 1000000]
+//!     [--queries 1000] [--ef-search 32] [--ef-construction 40] [--exact-latency-max 1000000]
 //! ```
 //!
 //! The descriptors are unit vectors near a random 16-d subspace of R^dim (a place
