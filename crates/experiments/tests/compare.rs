@@ -13,9 +13,9 @@ use radarloc_experiments::synth::{ensure_synthetic, Preset, Scale, Sensors, Synt
 use radarloc_experiments::train_lidar::TrainLidarConfig;
 use radarloc_experiments::train_radar::{InputConfig, TrainRadarConfig};
 use radarloc_lidar_net::MinkLocConfig;
-use radarloc_retrieval::QueryRotation;
 use radarloc_metric::BatchSamplerConfig;
 use radarloc_radar_net::RadarLocConfig;
+use radarloc_retrieval::QueryRotation;
 
 fn sampler() -> BatchSamplerConfig {
     BatchSamplerConfig {

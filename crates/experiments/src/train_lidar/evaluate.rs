@@ -152,11 +152,8 @@ pub(crate) fn evaluate_set(
             sub_eval.evaluate_descriptors(&sub_map, &sub_q)?,
         )?;
         if let Some(rotated) = &rotated {
-            let sub_rotated = Descriptors::new(
-                "subsampled query descriptors",
-                rows(rotated, dim, &qk),
-                dim,
-            )?;
+            let sub_rotated =
+                Descriptors::new("subsampled query descriptors", rows(rotated, dim, &qk), dim)?;
             sub.push(
                 METHOD_SUBSAMPLED,
                 QueryRotation::Random,
