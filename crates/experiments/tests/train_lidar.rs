@@ -278,7 +278,21 @@ fn shipped_configs_parse() {
     assert_eq!(paper, TrainLidarConfig::default());
     let synth =
         TrainLidarConfig::from_toml(&Path::new(root).join("minkloc-synthetic.toml")).unwrap();
-    assert_eq!(synth.model, MinkLocConfig::default());
     assert_eq!(synth.train.optimizer.weight_decay, 1e-4);
     assert!(synth.train.epochs < 80);
+    // The paper's network plus the LiDAR settings chosen on validation for Table 3.
+    let compare = radarloc_experiments::compare::CompareConfig::from_toml(
+        &Path::new(root).join("compare-synthetic.toml"),
+    )
+    .unwrap();
+    assert_eq!(synth.model, compare.lidar.model);
+    assert_eq!(synth.preprocess, compare.lidar.preprocess);
+    assert_eq!(synth.augment, compare.lidar.augment);
+    assert_eq!(
+        synth.model,
+        MinkLocConfig {
+            half_turn_pooling: true,
+            ..MinkLocConfig::default()
+        }
+    );
 }
