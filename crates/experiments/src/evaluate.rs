@@ -5,8 +5,9 @@
 //! coloured by whether the model's top-1 lies within 5 m.
 //!
 //! `--config` overlays the run's config for this evaluation only: its `[prepare]` (readers,
-//! regions, pairs of the data root) and `[eval]` sections; the model, input and
-//! normalisation stay the run's.
+//! regions, pairs of the data root) and `[eval]` sections, and `[model]
+//! inference_precision` (a radar run's inference arithmetic, e.g. `"bf16"`); the model's
+//! architecture, weights, input and normalisation stay the run's.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -42,7 +43,8 @@ pub struct EvaluateRequest {
     pub data_root: PathBuf,
     /// Its layout.
     pub dataset: DatasetKind,
-    /// Overrides of the run's `[prepare]` and `[eval]` sections.
+    /// Overrides of the run's `[prepare]` and `[eval]` sections and of `[model]
+    /// inference_precision`.
     pub config: Option<PathBuf>,
     /// Output folder (default `<run>/evaluate-<data root name>-<dataset>`).
     pub out: Option<PathBuf>,
@@ -69,7 +71,8 @@ pub struct EvaluateReport {
     pub sets: Vec<EvaluationReport>,
 }
 
-/// A run's config with the `[prepare]` and `[eval]` sections of `overlay` laid over it.
+/// A run's config with the `[prepare]`, `[eval]` and `[model] inference_precision` of
+/// `overlay` laid over it.
 fn with_overlay<T: ExperimentConfig + Clone>(run_cfg: &T, overlay: Option<&Path>) -> Result<T> {
     let Some(path) = overlay else {
         return Ok(run_cfg.clone());
@@ -79,11 +82,20 @@ fn with_overlay<T: ExperimentConfig + Clone>(run_cfg: &T, overlay: Option<&Path>
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
-    if let Some(k) = table.keys().find(|k| *k != "prepare" && *k != "eval") {
+    // The model's arithmetic may change, not its architecture or weights.
+    let allowed = |k: &str, v: &toml::Value| match k {
+        "prepare" | "eval" => true,
+        "model" => v
+            .as_table()
+            .is_some_and(|t| t.keys().all(|f| f == "inference_precision")),
+        _ => false,
+    };
+    if let Some(k) = table.iter().find(|(k, v)| !allowed(k, v)).map(|(k, _)| k) {
         return Err(ExperimentError::Config {
             path: path.to_path_buf(),
             message: format!(
-                "[{k}]: evaluate takes only [prepare] and [eval] overrides (the model is the run's)"
+                "[{k}]: evaluate takes only [prepare], [eval] and [model] inference_precision \
+                 overrides (the model is the run's)"
             ),
         });
     }

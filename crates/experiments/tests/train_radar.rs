@@ -250,6 +250,37 @@ fn train_radar_runs_end_to_end_and_resumes() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("bad.toml") && e.contains("[model]"), "{e}");
+    // The inference arithmetic may be overridden: the run's own architecture and weights
+    // load, the baselines' rows are unchanged and RadarLoc's stay close to f32's.
+    let bf16 = tmp.path().join("bf16.toml");
+    std::fs::write(&bf16, "[model]\ninference_precision = \"bf16\"\n").unwrap();
+    let ev16 = evaluate(&EvaluateRequest {
+        run: run_dir.clone(),
+        data_root: data.clone(),
+        dataset: DatasetKind::Mulran,
+        config: Some(bf16),
+        out: Some(tmp.path().join("evaluated-bf16")),
+    })
+    .unwrap();
+    for (a, b) in ev16.sets.iter().zip(&ev.sets) {
+        for (ma, mb) in a.methods.iter().zip(&b.methods) {
+            assert_eq!((&ma.method, ma.rotation), (&mb.method, mb.rotation));
+            let (ra, rb) = (
+                ma.result.recall_at(10.0, 1).unwrap(),
+                mb.result.recall_at(10.0, 1).unwrap(),
+            );
+            if ma.method == "RadarLoc" {
+                assert!(
+                    (ra - rb).abs() <= 0.05,
+                    "{} {}: {ra} vs {rb}",
+                    a.set,
+                    ma.method
+                );
+            } else {
+                assert_eq!(ma, mb, "{}", a.set);
+            }
+        }
+    }
 
     // Starting a new run in the same folder is refused.
     assert!(run(&req).unwrap_err().to_string().contains("--resume"));
