@@ -214,15 +214,17 @@ fn train_radar_runs_end_to_end_and_resumes() {
 
     // `evaluate` on the same root with the run's own settings reproduces the run's rows
     // (the same model, sets, rotations and rankings), and draws a map plot per set.
+    let evaluate_with = |config: Option<std::path::PathBuf>, out: &Path| {
+        evaluate(&EvaluateRequest {
+            run: run_dir.clone(),
+            data_root: data.clone(),
+            dataset: DatasetKind::Mulran,
+            config,
+            out: Some(out.to_path_buf()),
+        })
+    };
     let out = tmp.path().join("evaluated");
-    let ev = evaluate(&EvaluateRequest {
-        run: run_dir.clone(),
-        data_root: data.clone(),
-        dataset: DatasetKind::Mulran,
-        config: None,
-        out: Some(out.clone()),
-    })
-    .unwrap();
+    let ev = evaluate_with(None, &out).unwrap();
     let mulran: Vec<&EvaluationReport> = report
         .sets
         .iter()
@@ -240,28 +242,13 @@ fn train_radar_runs_end_to_end_and_resumes() {
     // Overrides of anything but [prepare] / [eval] are refused, naming the file.
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "[model]\nplanes = [1, 2, 3, 4]\n").unwrap();
-    let e = evaluate(&EvaluateRequest {
-        run: run_dir.clone(),
-        data_root: data.clone(),
-        dataset: DatasetKind::Mulran,
-        config: Some(bad),
-        out: Some(out.clone()),
-    })
-    .unwrap_err()
-    .to_string();
+    let e = evaluate_with(Some(bad), &out).unwrap_err().to_string();
     assert!(e.contains("bad.toml") && e.contains("[model]"), "{e}");
     // The inference arithmetic may be overridden: the run's own architecture and weights
     // load, the baselines' rows are unchanged and RadarLoc's stay close to f32's.
     let bf16 = tmp.path().join("bf16.toml");
     std::fs::write(&bf16, "[model]\ninference_precision = \"bf16\"\n").unwrap();
-    let ev16 = evaluate(&EvaluateRequest {
-        run: run_dir.clone(),
-        data_root: data.clone(),
-        dataset: DatasetKind::Mulran,
-        config: Some(bf16),
-        out: Some(tmp.path().join("evaluated-bf16")),
-    })
-    .unwrap();
+    let ev16 = evaluate_with(Some(bf16), &tmp.path().join("evaluated-bf16")).unwrap();
     for (a, b) in ev16.sets.iter().zip(&ev.sets) {
         for (ma, mb) in a.methods.iter().zip(&b.methods) {
             assert_eq!((&ma.method, ma.rotation), (&mb.method, mb.rotation));
