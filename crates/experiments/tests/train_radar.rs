@@ -222,6 +222,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
             config,
             out: Some(out.to_path_buf()),
         })
+        .map_err(|e| e.to_string())
     };
     let out = tmp.path().join("evaluated");
     let ev = evaluate_with(None, &out).unwrap();
@@ -242,7 +243,7 @@ fn train_radar_runs_end_to_end_and_resumes() {
     // Overrides of anything but [prepare] / [eval] are refused, naming the file.
     let bad = tmp.path().join("bad.toml");
     std::fs::write(&bad, "[model]\nplanes = [1, 2, 3, 4]\n").unwrap();
-    let e = evaluate_with(Some(bad), &out).unwrap_err().to_string();
+    let e = evaluate_with(Some(bad), &out).unwrap_err();
     assert!(e.contains("bad.toml") && e.contains("[model]"), "{e}");
     // The inference arithmetic may be overridden: the run's own architecture and weights
     // load, the baselines' rows are unchanged and RadarLoc's stay close to f32's.
