@@ -35,10 +35,7 @@ pub struct Recall1 {
 impl Recall1 {
     /// The method with its rotation variant, as table rows show it.
     pub fn label(&self) -> String {
-        match self.rotation.label() {
-            "" => self.method.clone(),
-            l => format!("{} ({l})", self.method),
-        }
+        self.rotation.row_label(&self.method)
     }
 }
 

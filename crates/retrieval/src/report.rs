@@ -30,10 +30,7 @@ pub struct MethodEvaluation {
 impl MethodEvaluation {
     /// Row label: the method, plus the rotation variant if any.
     pub fn label(&self) -> String {
-        match self.rotation {
-            QueryRotation::None => self.method.clone(),
-            r => format!("{} ({})", self.method, r.label()),
-        }
+        self.rotation.row_label(&self.method)
     }
 }
 

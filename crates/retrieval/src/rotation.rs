@@ -29,6 +29,14 @@ impl QueryRotation {
             QueryRotation::Random => "random rotation",
         }
     }
+
+    /// A table row's name: `method` as it is for recorded queries, else `method (label)`.
+    pub fn row_label(self, method: &str) -> String {
+        match self {
+            QueryRotation::None => method.to_string(),
+            r => format!("{method} ({})", r.label()),
+        }
+    }
 }
 
 /// One uniform random column shift in `0..cols` per query (a roll of the polar image by

@@ -368,10 +368,7 @@ fn entry(s: &EvaluationReport, set: &str, m: &MethodEvaluation, sensor: &str) ->
 impl Table3Entry {
     /// The row's name in tables: the method, with ` (random rotation)` for rotated queries.
     pub fn row(&self) -> String {
-        match self.rotation {
-            QueryRotation::None => self.method.clone(),
-            r => format!("{} ({})", self.method, r.label()),
-        }
+        self.rotation.row_label(&self.method)
     }
 }
 

@@ -9,7 +9,6 @@ use serde::{Deserialize, Serialize};
 
 use super::{run, TrainRadarReport, TrainRadarRequest};
 use crate::error::{ExperimentError, Result};
-use crate::report::Recall1;
 use crate::run_dir::{choose_run_dir, resumable, write_atomic};
 
 /// One cell of the summary: a method on a set, over the seeds.
@@ -65,13 +64,6 @@ pub struct SeedsReport {
     pub cells: Vec<SeedSummary>,
 }
 
-fn label(r: &Recall1) -> String {
-    match r.rotation.label() {
-        "" => r.method.clone(),
-        l => format!("{} ({l})", r.method),
-    }
-}
-
 /// The summary cells of the runs' reports (every run must have the same rows).
 pub fn summarise(reports: &[TrainRadarReport]) -> Result<Vec<SeedSummary>> {
     let runs: Vec<(&Path, Vec<SeedCell>)> = reports
@@ -87,7 +79,7 @@ pub fn summarise(reports: &[TrainRadarReport]) -> Result<Vec<SeedSummary>> {
                 .iter()
                 .map(|x| SeedCell {
                     set: x.set.clone(),
-                    method: label(x),
+                    method: x.label(),
                     at_5m: x.at_5m,
                     at_10m: x.at_10m,
                 })
